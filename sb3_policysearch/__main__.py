@@ -1,0 +1,52 @@
+"""``python -m sb3_policysearch``: train an episodic algorithm on a built-in default and print its return.
+
+Defaults: CEM with a linear policy on InvertedPendulum-v5 for 60k env steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_policysearch import CEM, PGPE
+from sb3_policysearch.envs import ensure_registered
+
+ALGOS = {"cem": CEM, "pgpe": PGPE}
+
+
+def main(argv: list[str] | None = None) -> float:
+    """Train, evaluate the mean policy, print and return its mean return.
+
+    :param argv: command-line arguments (default ``sys.argv``).
+    :return: the mean evaluation return.
+    """
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--algo", choices=sorted(ALGOS), default="cem")
+    parser.add_argument("--env", default="InvertedPendulum-v5")
+    parser.add_argument("--policy", default="LinearPolicy")
+    parser.add_argument("--steps", type=int, default=60_000)
+    parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    args = parser.parse_args(argv)
+    ensure_registered(args.env)
+    env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed)
+    model = ALGOS[args.algo](args.policy, env, seed=args.seed, verbose=0)
+    start = time.perf_counter()
+    model.learn(args.steps)
+    elapsed = time.perf_counter() - start
+    eval_env = make_vec_env(args.env, n_envs=1, seed=args.seed + 10_000)
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes)
+    print(
+        f"{args.algo.upper()} {args.policy} on {args.env}: {model.num_timesteps} env steps in {elapsed:.1f}s, "
+        f"{model.n_generations} generations; mean-policy return {mean:.1f} +/- {std:.1f} "
+        f"over {args.eval_episodes} episodes"
+    )
+    return float(mean)
+
+
+if __name__ == "__main__":
+    main()

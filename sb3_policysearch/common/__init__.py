@@ -1,0 +1,1 @@
+"""Shared pieces: observation normalisation (and, later, episode buffers and natural-gradient tools)."""

@@ -1,0 +1,463 @@
+"""``EpisodicAlgorithm``: parameter-space policy search around any SB3 policy.
+
+The lecture's trajectory-based loop, as an SB3 algorithm:
+
+1. *explore*: draw a population of actor parameter vectors ``theta_i ~ pi(theta; omega)`` from a search
+   optimizer (:mod:`sb3_policysearch.search`);
+2. *evaluate*: play episodes with each candidate on the VecEnv, one candidate per env slot, all slots' actions
+   from one batched forward pass; the return of a candidate is its mean episode return;
+3. *update*: ``tell`` the returns to the optimizer, and write its mean into the policy (``predict`` acts with
+   the mean).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.policies import (
+    ActorCriticCnnPolicy,
+    ActorCriticPolicy,
+    BasePolicy,
+    MultiInputActorCriticPolicy,
+)
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
+
+from sb3_policysearch import search
+from sb3_policysearch.common.normalization import ObsNormalizer
+from sb3_policysearch.envs import ensure_registered
+from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.policies.linear import LinearPolicy
+
+__all__ = ["EpisodicAlgorithm"]
+
+SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicAlgorithm")
+
+_PASSIVE_WRAPPERS = (VecMonitor, VecCheckNan)
+
+
+def check_action_space(action_space: spaces.Space) -> None:
+    """Reject action spaces that episodic search cannot act in.
+
+    :param action_space: the env's action space.
+    :raises ValueError: for non-Box/Discrete spaces and for Box spaces with infinite bounds.
+    """
+    if isinstance(action_space, spaces.Discrete):
+        return
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"unsupported action space {action_space}: episodic search supports Box and Discrete actions")
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(
+            f"the Box action space {action_space} has infinite bounds; the deterministic actor's actions are "
+            "clipped to the bounds, so they must be finite: wrap the env with gymnasium.wrappers.ClipAction "
+            "or RescaleAction, or declare finite bounds"
+        )
+
+
+def _check_observation_space(policy_class: type[BasePolicy], obs_space: spaces.Space) -> None:
+    if not isinstance(obs_space, (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Dict)):
+        raise ValueError(
+            f"unsupported observation space {obs_space}: use Box, Discrete, MultiDiscrete, MultiBinary or Dict"
+        )
+    if isinstance(obs_space, spaces.Dict) and issubclass(policy_class, ActorCriticPolicy):
+        if not issubclass(policy_class, MultiInputActorCriticPolicy):
+            raise ValueError(
+                f"{policy_class.__name__} cannot take the Dict observation space {obs_space}: "
+                "use 'MultiInputPolicy' or 'LinearPolicy'"
+            )
+    if not isinstance(obs_space, spaces.Dict) and issubclass(policy_class, MultiInputActorCriticPolicy):
+        raise ValueError(
+            f"MultiInputPolicy needs a Dict observation space, got {obs_space}: use 'MlpPolicy' or 'LinearPolicy'"
+        )
+
+
+class EpisodicAlgorithm(BaseAlgorithm):
+    """Base class of the episodic (parameter-space) algorithms.
+
+    :param policy: ``"LinearPolicy"``, ``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"`` or a policy
+        class (an SB3 ``ActorCriticPolicy`` subclass, :class:`LinearPolicy`, or a policy with
+        ``episodic_actor()``).
+    :param env: a VecEnv, a Gymnasium env, or an env id (then ``n_envs`` copies in a DummyVecEnv).
+    :param sigma: initial standard deviation of the search distribution.
+    :param population_size: candidates per generation (default: the optimizer's).
+    :param n_episodes: episodes per candidate; its return is the mean over them.
+    :param common_random_numbers: all candidates of a generation play episodes with the same reset seeds.
+    :param normalize_obs: ARS-style running observation normalisation (frozen within a generation); default on,
+        except when ``init_policy`` is given (its weights expect raw observations).
+    :param init_policy: an SB3 policy or algorithm (e.g. a trained PPO) whose policy class, architecture and
+        weights are copied; the search starts at its actor parameters.
+    :param search_kwargs: hyperparameters of the search optimizer.
+    :param n_envs: number of env copies when ``env`` is an env id.
+    :param policy_kwargs: keyword arguments of the policy.
+    :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``.
+    :param tensorboard_log: tensorboard log folder.
+    :param verbose: 0 none, 1 training info, 2 debug.
+    :param seed: seed of the optimizer, the episode seeds and the policy init.
+    :param device: torch device of the policy (the CPU is right for small actors).
+    :param _init_setup_model: build the model at construction.
+    """
+
+    optimizer_name: ClassVar[str] = ""
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "LinearPolicy": LinearPolicy,
+        "MlpPolicy": ActorCriticPolicy,
+        "CnnPolicy": ActorCriticCnnPolicy,
+        "MultiInputPolicy": MultiInputActorCriticPolicy,
+    }
+    policy: BasePolicy
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        sigma: float = 0.1,
+        population_size: int | None = None,
+        n_episodes: int = 1,
+        common_random_numbers: bool = True,
+        normalize_obs: bool | None = None,
+        init_policy: BasePolicy | BaseAlgorithm | None = None,
+        search_kwargs: dict[str, Any] | None = None,
+        n_envs: int = 8,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ):
+        if isinstance(init_policy, BaseAlgorithm):
+            init_policy = init_policy.policy
+        self._init_policy_state: dict[str, th.Tensor] | None = None
+        if init_policy is not None:
+            policy = type(init_policy)
+            ctor = init_policy._get_constructor_parameters()
+            for key in ("observation_space", "action_space", "lr_schedule"):
+                ctor.pop(key, None)
+            policy_kwargs = {**ctor, **(policy_kwargs or {})}
+            self._init_policy_state = {k: v.detach().clone() for k, v in init_policy.state_dict().items()}
+        if isinstance(env, str):
+            ensure_registered(env)
+            env = make_vec_env(env, n_envs=n_envs, seed=seed)
+        if env is not None:
+            check_action_space(env.action_space)
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=0.0,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            monitor_wrapper=True,
+            seed=seed,
+            supported_action_spaces=(spaces.Box, spaces.Discrete),
+        )
+        self.sigma = float(sigma)
+        self.population_size = population_size
+        self.n_episodes = int(n_episodes)
+        self.common_random_numbers = bool(common_random_numbers)
+        self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
+        self.search_kwargs = dict(search_kwargs or {})
+        self.n_generations = 0
+        self.obs_normalizer: ObsNormalizer | None = None
+        self._episode_rng: np.random.Generator | None = None
+        self._search_state: dict[str, Any] | None = None
+        self.search: search.SearchOptimizer
+        self.actor: ActorParameters
+        self.batched: BatchedActor | None = None
+        if self.env is not None:
+            self._check_vec_env(self.env)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _check_vec_env(env: VecEnv) -> None:
+        wrapped: Any = env
+        while isinstance(wrapped, VecEnvWrapper):
+            if not isinstance(wrapped, _PASSIVE_WRAPPERS):
+                raise ValueError(
+                    f"{type(wrapped).__name__} is not supported: episodic search resets env slots one by one "
+                    "(for common random numbers), which bypasses VecEnv wrappers that transform observations. "
+                    "Use normalize_obs=True instead of VecNormalize, and gymnasium wrappers inside the VecEnv."
+                )
+            wrapped = wrapped.venv
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        _check_observation_space(self.policy_class, self.observation_space)
+        try:
+            self.policy = self.policy_class(
+                self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+            ).to(self.device)
+        except (TypeError, AssertionError, KeyError) as exc:
+            raise ValueError(
+                f"{self.policy_class.__name__} cannot be built for observation space {self.observation_space} "
+                f"and action space {self.action_space}: {exc}"
+            ) from exc
+        self.policy.set_training_mode(False)
+        if self._init_policy_state is not None:
+            self.policy.load_state_dict(self._init_policy_state)
+            self._init_policy_state = None
+        self.actor = ActorParameters(self.policy)
+        seeds = np.random.SeedSequence(self.seed).spawn(2)
+        self.search = search.make(
+            self.optimizer_name,
+            self.actor.dim,
+            mean=self.actor.get_vector(),
+            sigma=self.sigma,
+            seed=int(seeds[0].generate_state(1)[0]),
+            population_size=self.population_size,
+            **self.search_kwargs,
+        )
+        if self._search_state is not None:  # restored by load()
+            self.search.load_state_dict(self._search_state)
+            self._search_state = None
+        self.population_size = self.search.population_size
+        if self._episode_rng is None:
+            self._episode_rng = np.random.default_rng(seeds[1])
+        if self.normalize_obs and self.obs_normalizer is None:
+            self.obs_normalizer = ObsNormalizer(self.observation_space)
+        self.batched = None
+        if self.env is not None:
+            self._make_batched()
+
+    def _make_batched(self) -> None:
+        assert self.env is not None
+        self.batched = BatchedActor(self.actor, self.env.num_envs)
+        n_jobs = self.search.population_size * self.n_episodes
+        if n_jobs < self.env.num_envs:
+            warnings.warn(
+                f"population_size * n_episodes = {n_jobs} is smaller than the "
+                f"{self.env.num_envs} env slots: some slots stay idle",
+                stacklevel=3,
+            )
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Replace the training env (same spaces).
+
+        :param env: the new env.
+        :param force_reset: reset it at the next ``learn``.
+        """
+        super().set_env(env, force_reset=force_reset)
+        assert self.env is not None
+        self._check_vec_env(self.env)
+        self._make_batched()
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "search", "actor", "batched", "_init_policy_state"]
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """Save as an SB3 zip, with the complete search state (distribution, step statistics, RNGs).
+
+        :param path: file path or buffer.
+        :param exclude: attribute names not to save.
+        :param include: attribute names to save in addition.
+        """
+        self._search_state = self.search.state_dict()
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self._search_state = None
+
+    # ------------------------------------------------------------------ parameters
+    def get_actor_vector(self) -> np.ndarray:
+        """The policy's actor parameters (the search mean after training) as one vector.
+
+        :return: vector ``(dim,)``.
+        """
+        return self.actor.get_vector()
+
+    def set_actor_vector(self, vector: np.ndarray) -> None:
+        """Write an actor vector into the policy (``predict`` then acts with it).
+
+        :param vector: vector of length ``self.actor.dim``.
+        """
+        self.actor.set_vector(vector)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Act with the mean of the search distribution (the actor is deterministic).
+
+        :param observation: observation(s).
+        :param state: unused (no recurrent policies).
+        :param episode_start: unused.
+        :param deterministic: ignored: episodic policies act deterministically.
+        :return: the action(s) and ``None``.
+        """
+        if self.obs_normalizer is not None:
+            observation = self.obs_normalizer.normalize(observation)
+        return self.policy.predict(observation, state, episode_start, deterministic=True)
+
+    # ------------------------------------------------------------------ training
+    def learn(
+        self: SelfEpisodic,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfEpisodic:
+        """Run generations (explore, evaluate, update) until ``total_timesteps`` transitions were played.
+
+        A generation in progress is always completed. ``callback.on_step()`` is called once per VecEnv step;
+        returning ``False`` stops training at once (the unfinished generation is dropped).
+
+        :param total_timesteps: environment transitions to train for.
+        :param callback: SB3 callback(s).
+        :param log_interval: dump the logs every this many generations.
+        :param tb_log_name: tensorboard run name (default: the class name).
+        :param reset_num_timesteps: start counting from zero.
+        :param progress_bar: show a progress bar (needs tqdm and rich).
+        :return: the trained model.
+        """
+        total_timesteps, cb = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
+        )
+        cb.on_training_start(locals(), globals())
+        assert self.env is not None
+        if self.batched is None or self.batched.n_slots != self.env.num_envs:
+            self._make_batched()
+        while self.num_timesteps < total_timesteps:
+            if not self._train_generation(cb):
+                break
+            if log_interval is not None and self.n_generations % log_interval == 0:
+                self._dump_logs()
+        cb.on_training_end()
+        return self
+
+    def _train_generation(self, callback: BaseCallback) -> bool:
+        """One explore -> evaluate -> update step. Returns False when a callback stopped training."""
+        thetas = self.search.ask()
+        callback.on_rollout_start()
+        returns = self._evaluate_population(thetas, callback)
+        if returns is None:
+            return False
+        callback.on_rollout_end()
+        stats = self.search.tell(thetas, returns)
+        self.actor.set_vector(self.search.mean)
+        if self.obs_normalizer is not None:
+            self.obs_normalizer.commit()
+        self.n_generations += 1
+        for key, value in stats.items():
+            self.logger.record(f"train/{key}", value)
+        return True
+
+    def _reset_slot(self, slot: int, seed: int) -> Any:
+        assert self.env is not None
+        obs, _info = self.env.env_method("reset", seed=seed, indices=[slot])[0]
+        return obs
+
+    def _evaluate_population(self, thetas: np.ndarray, callback: BaseCallback) -> np.ndarray | None:
+        """Play ``n_episodes`` episodes per candidate; return each candidate's mean episode return.
+
+        Jobs (candidate, episode) are handed out to env slots as a queue: a slot whose episode ends starts the
+        next job, reset with that job's seed (the same seed for every candidate's ``e``-th episode under common
+        random numbers). Returns None when a callback stopped training.
+        """
+        env, batched, rng = self.env, self.batched, self._episode_rng
+        assert env is not None and batched is not None and rng is not None
+        n_cand, n_slots = thetas.shape[0], env.num_envs
+        n_jobs = n_cand * self.n_episodes
+        if self.common_random_numbers:
+            episode_seeds = rng.integers(0, 2**31 - 1, size=self.n_episodes)
+            job_seeds = np.repeat(episode_seeds, n_cand)  # job j plays episode j // n_cand
+        else:
+            job_seeds = rng.integers(0, 2**31 - 1, size=n_jobs)
+        job_cand = np.tile(np.arange(n_cand), self.n_episodes)
+        job_returns = np.zeros(n_jobs)
+
+        obs: Any = self._last_obs
+        if isinstance(obs, dict):
+            obs = {k: v.copy() for k, v in obs.items()}
+        else:
+            obs = np.array(obs, copy=True)
+        slot_job = np.full(n_slots, -1)
+        ep_return = np.zeros(n_slots)
+        ep_length = np.zeros(n_slots, dtype=np.int64)
+
+        def start(slot: int, job: int) -> None:
+            first = self._reset_slot(slot, int(job_seeds[job]))
+            if isinstance(obs, dict):
+                for k in obs:
+                    obs[k][slot] = first[k]
+            else:
+                obs[slot] = first
+            batched.set_slot(slot, thetas[job_cand[job]])
+            slot_job[slot] = job
+
+        next_job = 0
+        for slot in range(min(n_slots, n_jobs)):
+            start(slot, next_job)
+            next_job += 1
+        n_finished = 0
+        n_active = int((slot_job >= 0).sum())
+        episodes = self.ep_info_buffer
+        assert episodes is not None
+        normalizer = self.obs_normalizer
+        while n_finished < n_jobs:
+            active = slot_job >= 0
+            if normalizer is None:
+                actions = batched.act(obs)
+            else:
+                actions = batched.act(normalizer.normalize(obs))
+                normalizer.accumulate(obs, active)
+            obs, rewards, dones, infos = env.step(actions)
+            self.num_timesteps += n_active
+            ep_return += np.where(active, rewards, 0.0)
+            ep_length += active
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return None
+            if not dones.any():
+                continue
+            for done_slot in np.flatnonzero(dones & active):
+                slot = int(done_slot)
+                job_returns[slot_job[slot]] = ep_return[slot]
+                elapsed = (time.time_ns() - self.start_time) / 1e9
+                episodes.append({"r": float(ep_return[slot]), "l": int(ep_length[slot]), "t": elapsed})
+                n_finished += 1
+                ep_return[slot], ep_length[slot] = 0.0, 0
+                if next_job < n_jobs:
+                    start(slot, next_job)
+                    next_job += 1
+                else:
+                    slot_job[slot] = -1
+                    n_active -= 1
+        self._last_obs = obs
+        return job_returns.reshape(self.n_episodes, n_cand).mean(axis=0)
+
+    def _dump_logs(self) -> None:
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / elapsed)
+        self.logger.record("time/generations", self.n_generations, exclude="tensorboard")
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)

@@ -1,0 +1,5 @@
+"""Policies of sb3_policysearch."""
+
+from sb3_policysearch.policies.linear import LinearPolicy
+
+__all__ = ["LinearPolicy"]

@@ -1,0 +1,83 @@
+"""Search-distribution optimizers with an ask/tell interface (no environments, no SB3).
+
+Returns are **maximised** everywhere in this package::
+
+    from sb3_policysearch import search
+    opt = search.make("cem", 10, sigma=0.5, seed=0)
+    for _ in range(100):
+        x = opt.ask()
+        opt.tell(x, -np.sum(x**2, axis=1))
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sb3_policysearch.search.base import SearchOptimizer, default_population_size
+from sb3_policysearch.search.cem import CEMOptimizer
+from sb3_policysearch.search.gaussian import (
+    ContextualGaussian,
+    DiagGaussian,
+    Gaussian,
+    default_context_features,
+)
+from sb3_policysearch.search.pgpe import PGPEOptimizer
+
+__all__ = [
+    "REGISTRY",
+    "CEMOptimizer",
+    "ContextualGaussian",
+    "DiagGaussian",
+    "Gaussian",
+    "PGPEOptimizer",
+    "SearchOptimizer",
+    "default_context_features",
+    "default_population_size",
+    "make",
+    "register",
+]
+
+REGISTRY: dict[str, type[SearchOptimizer]] = {}
+
+
+def register(cls: type[SearchOptimizer]) -> type[SearchOptimizer]:
+    """Add an optimizer class to the registry under ``cls.name``.
+
+    :param cls: a :class:`SearchOptimizer` subclass with a non-empty ``name``.
+    :return: the class, unchanged (usable as a decorator).
+    """
+    if not cls.name:
+        raise ValueError(f"{cls.__name__} has no name")
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+for _cls in (CEMOptimizer, PGPEOptimizer):
+    register(_cls)
+
+
+def make(
+    name: str,
+    dim: int,
+    *,
+    mean: np.ndarray | None = None,
+    sigma: float = 1.0,
+    seed: int | None = None,
+    **hyperparams: Any,
+) -> SearchOptimizer:
+    """Create a registered optimizer by name.
+
+    :param name: registry name (``"cem"``, ``"pgpe"``, ...), case-insensitive.
+    :param dim: search dimension.
+    :param mean: initial mean (default zeros).
+    :param sigma: initial standard deviation.
+    :param seed: random seed.
+    :param hyperparams: optimizer-specific hyperparameters.
+    :return: the optimizer.
+    """
+    key = name.lower()
+    if key not in REGISTRY:
+        raise ValueError(f"unknown optimizer {name!r}; available: {sorted(REGISTRY)}")
+    return REGISTRY[key](dim, mean=mean, sigma=sigma, seed=seed, **hyperparams)

@@ -1,0 +1,113 @@
+"""Shared Gaussian numerics: Cholesky-based log-dets, solves, KLs and PD repair.
+
+Every optimizer in :mod:`sb3_policysearch.search` goes through these helpers, so that the numerically
+delicate parts (never ``det``/``inv``, always symmetrised covariances, ``eigh`` not ``eig``) live once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+__all__ = [
+    "cholesky",
+    "gaussian_entropy",
+    "gaussian_kl",
+    "log_det_from_chol",
+    "symmetrize",
+]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def symmetrize(a: np.ndarray) -> np.ndarray:
+    """Return ``(a + a.T) / 2``.
+
+    :param a: square matrix.
+    :return: its symmetric part.
+    """
+    return 0.5 * (a + a.T)
+
+
+def cholesky(cov: np.ndarray, *, max_tries: int = 8) -> np.ndarray:
+    """Lower Cholesky factor of a covariance, adding the smallest diagonal jitter that makes it PD.
+
+    The jitter starts at ``1e-12 * mean(diag)`` and grows tenfold per failure.
+
+    :param cov: symmetric (numerically) positive semi-definite matrix.
+    :param max_tries: how often the jitter is raised before giving up.
+    :return: lower-triangular ``L`` with ``L @ L.T ~= cov``.
+    :raises ValueError: when ``cov`` is not finite or stays indefinite.
+    """
+    cov = symmetrize(np.asarray(cov, dtype=np.float64))
+    if not np.all(np.isfinite(cov)):
+        raise ValueError("covariance contains NaN or inf: the update that produced it diverged")
+    try:
+        return np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        pass
+    scale = max(float(np.mean(np.abs(np.diag(cov)))), 1e-300)
+    jitter = 1e-12 * scale
+    eye = np.eye(cov.shape[0])
+    for _ in range(max_tries):
+        try:
+            return np.linalg.cholesky(cov + jitter * eye)
+        except np.linalg.LinAlgError:
+            jitter *= 10.0
+    raise ValueError(
+        f"covariance is not positive definite (smallest eigenvalue {np.linalg.eigvalsh(cov)[0]:.3e}) "
+        "even after adding diagonal jitter"
+    )
+
+
+def log_det_from_chol(chol: np.ndarray) -> float:
+    """``log det(L L^T)`` from a Cholesky factor (or a vector of standard deviations).
+
+    :param chol: lower-triangular factor ``(d, d)`` or standard deviations ``(d,)``.
+    :return: the log-determinant of the covariance.
+    """
+    diag = np.diag(chol) if chol.ndim == 2 else chol
+    return float(2.0 * np.sum(np.log(np.abs(diag))))
+
+
+def _as_chol(factor: np.ndarray) -> np.ndarray:
+    return factor if factor.ndim == 2 else np.diag(factor)
+
+
+def gaussian_entropy(chol: np.ndarray) -> float:
+    """Differential entropy ``0.5 * (d log(2 pi e) + log det Sigma)``.
+
+    :param chol: Cholesky factor ``(d, d)`` or standard deviations ``(d,)`` of ``Sigma``.
+    :return: entropy in nats.
+    """
+    d = chol.shape[0]
+    return 0.5 * (d * (LOG_2PI + 1.0) + log_det_from_chol(chol))
+
+
+def gaussian_kl(mean_p: np.ndarray, chol_p: np.ndarray, mean_q: np.ndarray, chol_q: np.ndarray) -> float:
+    """``KL(p || q)`` between two Gaussians given by means and Cholesky factors (or std vectors).
+
+    ``KL = 0.5 * [tr(Sq^-1 Sp) + (mq - mp)' Sq^-1 (mq - mp) - d + log det Sq - log det Sp]``, with the
+    trace as ``||Lq^-1 Lp||_F^2`` and the Mahalanobis term as ``||Lq^-1 (mq - mp)||^2``.
+
+    :param mean_p: mean of ``p``.
+    :param chol_p: Cholesky factor or std vector of ``p``.
+    :param mean_q: mean of ``q``.
+    :param chol_q: Cholesky factor or std vector of ``q``.
+    :return: the KL divergence in nats (``>= 0``).
+    """
+    d = mean_p.shape[0]
+    diff = mean_q - mean_p
+    if chol_p.ndim == 1 and chol_q.ndim == 1:
+        ratio = chol_p / chol_q
+        trace = float(np.sum(ratio**2))
+        maha = float(np.sum((diff / chol_q) ** 2))
+    else:
+        lq = _as_chol(chol_q)
+        lp = _as_chol(chol_p)
+        a = scipy.linalg.solve_triangular(lq, lp, lower=True)
+        b = scipy.linalg.solve_triangular(lq, diff, lower=True)
+        trace = float(np.sum(a**2))
+        maha = float(b @ b)
+    kl = 0.5 * (trace + maha - d + log_det_from_chol(chol_q) - log_det_from_chol(chol_p))
+    return max(kl, 0.0)

@@ -1,0 +1,315 @@
+"""The episodic engine: batched forward, exact resume, SB3 behaviour, bad input."""
+
+from __future__ import annotations
+
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from torch import nn
+
+from sb3_policysearch import CEM, PGPE, LinearPolicy
+from sb3_policysearch.envs import ensure_registered
+from sb3_policysearch.episodic.actor import BatchedActor
+from tests.envs import PointEnv, TupleObsEnv
+
+ALGOS = [CEM, PGPE]
+
+
+class LinearExtractor(BaseFeaturesExtractor):
+    """A features extractor with parameters: forces the vmap path."""
+
+    def __init__(self, observation_space, features_dim: int = 6):
+        super().__init__(observation_space, features_dim)
+        self.net = nn.Sequential(nn.Flatten(), nn.Linear(int(np.prod(observation_space.shape)), features_dim), nn.ELU())
+
+    def forward(self, obs):
+        return self.net(obs)
+
+
+def fetch_env(n_envs):
+    ensure_registered("FetchReachDense-v4")
+    return make_vec_env("FetchReachDense-v4", n_envs=n_envs, seed=0)
+
+
+FORWARD_CASES = [
+    ("LinearPolicy", lambda n: make_vec_env("InvertedPendulum-v5", n_envs=n, seed=0), {}, True),
+    (
+        "MlpPolicy",
+        lambda n: make_vec_env("InvertedPendulum-v5", n_envs=n, seed=0),
+        {"net_arch": [16, 8]},
+        True,
+    ),
+    ("MlpPolicy", lambda n: make_vec_env("CartPole-v1", n_envs=n, seed=0), {"net_arch": [8]}, True),
+    (
+        "MlpPolicy",
+        lambda n: make_vec_env("Pendulum-v1", n_envs=n, seed=0),
+        {"net_arch": [8], "activation_fn": nn.ReLU},
+        True,
+    ),
+    ("MultiInputPolicy", fetch_env, {"net_arch": [16]}, True),
+    ("LinearPolicy", fetch_env, {}, True),
+    (
+        "MlpPolicy",
+        lambda n: make_vec_env("InvertedPendulum-v5", n_envs=n, seed=0),
+        {"net_arch": [8], "features_extractor_class": LinearExtractor},
+        False,
+    ),
+    (
+        "MlpPolicy",
+        lambda n: make_vec_env("Pendulum-v1", n_envs=n, seed=0),
+        {"net_arch": [8], "activation_fn": nn.GELU},
+        False,
+    ),
+]
+
+
+@pytest.mark.parametrize("policy,make_env,policy_kwargs,fast", FORWARD_CASES)
+def test_batched_forward_equals_per_candidate_forward(policy, make_env, policy_kwargs, fast):
+    n = 5
+    env = make_env(n)
+    model = CEM(policy, env, policy_kwargs=policy_kwargs, seed=0, normalize_obs=False)
+    batched = model.batched
+    assert batched.uses_fast_path == fast
+    rng = np.random.default_rng(0)
+    thetas = model.get_actor_vector() + rng.standard_normal((n, model.actor.dim))
+    batched.set_all(thetas)
+    obs = env.reset()
+    for _ in range(3):
+        actions = batched.act(obs)
+        for k in range(n):
+            model.set_actor_vector(thetas[k])
+            single = {key: v[k : k + 1] for key, v in obs.items()} if isinstance(obs, dict) else obs[k : k + 1]
+            expected, _ = model.policy.predict(single, deterministic=True)
+            np.testing.assert_allclose(actions[k], expected[0], rtol=1e-5, atol=1e-5)
+        obs, *_ = env.step(actions)
+    if fast:  # the numpy fast path and the vmap path agree
+        slow = BatchedActor(model.actor, n)
+        slow.uses_fast_path = False
+        slow._vmapped = slow._build_vmap()
+        slow.set_all(thetas)
+        np.testing.assert_allclose(slow.outputs(obs), batched.outputs(obs), rtol=1e-5, atol=1e-5)
+
+
+def test_actor_excludes_value_head_and_log_std_and_init_policy_is_copied():
+    env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0)
+    ppo = PPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, seed=0)
+    model = CEM("MlpPolicy", env, init_policy=ppo, seed=0)
+    assert not model.normalize_obs  # the PPO weights expect raw observations
+    names = model.actor.names
+    assert all("value" not in n and "log_std" not in n for n in names)
+    expected_dim = sum(p.numel() for p in ppo.policy.mlp_extractor.policy_net.parameters())
+    expected_dim += sum(p.numel() for p in ppo.policy.action_net.parameters())
+    assert model.actor.dim == expected_dim
+    np.testing.assert_allclose(model.search.mean, model.get_actor_vector())
+    obs = env.reset()
+    np.testing.assert_allclose(model.predict(obs)[0], ppo.predict(obs, deterministic=True)[0], atol=1e-6)
+    model.set_actor_vector(np.zeros(model.actor.dim))  # the PPO model is not touched
+    assert np.abs(ppo.predict(obs, deterministic=True)[0]).sum() > 0
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("crn", [True, False])
+def test_save_load_learn_continues_exactly(algo, crn, tmp_path):
+    def make():
+        return make_vec_env("InvertedPendulum-v5", n_envs=3, seed=0)
+
+    a = algo("LinearPolicy", make(), seed=1, population_size=8, common_random_numbers=crn)
+    a.learn(1500)
+    a.save(tmp_path / "model.zip")
+    b = algo.load(tmp_path / "model.zip", env=make())
+    np.testing.assert_array_equal(a.get_actor_vector(), b.get_actor_vector())
+    a.learn(3000, reset_num_timesteps=False)
+    b.learn(3000, reset_num_timesteps=False)
+    assert a.num_timesteps == b.num_timesteps and a.n_generations == b.n_generations
+    np.testing.assert_array_equal(a.get_actor_vector(), b.get_actor_vector())
+    np.testing.assert_array_equal(a.search.cov, b.search.cov)
+    np.testing.assert_array_equal(a.obs_normalizer.moments[None].mean, b.obs_normalizer.moments[None].mean)
+    # and a fresh model with the same seed makes the same run
+    c = algo("LinearPolicy", make(), seed=1, population_size=8, common_random_numbers=crn)
+    c.learn(1500)
+    c.learn(3000, reset_num_timesteps=False)
+    np.testing.assert_array_equal(a.get_actor_vector(), c.get_actor_vector())
+
+
+class StepCounter(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.deltas: list[int] = []
+        self._last = 0
+
+    def _on_training_start(self):
+        self._last = self.model.num_timesteps
+
+    def _on_step(self):
+        self.deltas.append(self.model.num_timesteps - self._last)
+        self._last = self.model.num_timesteps
+        return True
+
+
+def test_callbacks_fire_per_vecenv_step(tmp_path):
+    n_envs = 4
+    env = make_vec_env("InvertedPendulum-v5", n_envs=n_envs, seed=0)
+    eval_cb = EvalCallback(
+        make_vec_env("InvertedPendulum-v5", n_envs=1, seed=1),
+        eval_freq=50,
+        n_eval_episodes=2,
+        log_path=str(tmp_path / "eval"),
+        verbose=0,
+    )
+    ckpt_cb = CheckpointCallback(save_freq=100, save_path=str(tmp_path), name_prefix="cem")
+    counter = StepCounter()
+    model = CEM("LinearPolicy", env, seed=0, population_size=8, stats_window_size=10_000)
+    model.learn(3000, callback=[counter, eval_cb, ckpt_cb])
+    n_calls = len(counter.deltas)
+    assert eval_cb.n_calls == n_calls == ckpt_cb.n_calls
+    assert len(eval_cb.evaluations_timesteps) == n_calls // 50 > 0
+    assert len(list(tmp_path.glob("cem_*_steps.zip"))) == n_calls // 100 > 0
+    # each VecEnv step adds the number of slots still playing a candidate: between 1 and n_envs
+    assert all(1 <= d <= n_envs for d in counter.deltas)
+    # num_timesteps counts the transitions of the evaluated episodes, nothing else
+    assert model.num_timesteps == sum(ep["l"] for ep in model.ep_info_buffer) == sum(counter.deltas)
+    assert len(model.ep_info_buffer) == model.n_generations * model.population_size
+    # a checkpoint loads and acts like the model it was taken from
+    loaded = CEM.load(sorted(tmp_path.glob("cem_*_steps.zip"))[-1])
+    assert loaded.population_size == model.population_size
+
+
+def test_callback_can_stop_training():
+    class StopAt(BaseCallback):
+        def _on_step(self):
+            return self.n_calls < 7
+
+    model = CEM("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0), seed=0)
+    before = model.get_actor_vector()
+    model.learn(10_000, callback=StopAt())
+    assert model.n_generations == 0 and model.num_timesteps <= 14
+    np.testing.assert_array_equal(model.get_actor_vector(), before)
+
+
+class KeyCollector(KVWriter):
+    def __init__(self):
+        self.keys: set[str] = set()
+
+    def write(self, key_values, key_excluded, step=0):
+        self.keys |= set(key_values)
+
+
+def test_logger_keys():
+    model = PGPE("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0), seed=0)
+    collector = KeyCollector()
+    model.set_logger(Logger(folder=None, output_formats=[collector]))
+    model.learn(500)
+    for key in (
+        "rollout/ep_rew_mean",
+        "time/fps",
+        "train/mean_return",
+        "train/max_return",
+        "train/kl",
+        "train/entropy",
+        "train/std",
+    ):
+        assert key in collector.keys, key
+
+
+def test_common_random_numbers():
+    env = make_vec_env("InvertedPendulum-v5", n_envs=4, seed=0)
+    for crn in (True, False):
+        model = CEM("LinearPolicy", env, seed=0, population_size=6, common_random_numbers=crn, normalize_obs=False)
+        _, callback = model._setup_learn(100)
+        # six copies of one (mediocre) candidate: equal returns exactly when the reset seeds are shared
+        theta = np.array([0.0, 0.0, 0.5, 0.0, 0.0])
+        returns = model._evaluate_population(np.tile(theta, (6, 1)), callback)
+        assert (np.ptp(returns) == 0) == crn, returns
+
+
+def test_n_episodes_averages_returns():
+    env = make_vec_env(lambda: gym.wrappers.TimeLimit(PointEnv(horizon=10), 10), n_envs=3, seed=0)
+    model = CEM(
+        "LinearPolicy",
+        env,
+        seed=0,
+        population_size=4,
+        n_episodes=3,
+        common_random_numbers=False,
+        normalize_obs=False,
+    )
+    _, callback = model._setup_learn(100)
+    returns = model._evaluate_population(np.zeros((4, model.actor.dim)), callback)
+    assert model.num_timesteps == 4 * 3 * 10
+    episodes = np.array([ep["r"] for ep in model.ep_info_buffer])
+    assert len(episodes) == 12
+    np.testing.assert_allclose(np.sort(returns.repeat(3)).sum(), episodes.sum())
+
+
+def test_bad_input_gets_clear_errors():
+    with pytest.raises(ValueError, match="infinite bounds"):
+        CEM("LinearPolicy", DummyVecEnv([lambda: PointEnv(low=-np.inf, high=np.inf)]))
+    with pytest.raises(ValueError, match="MultiInputPolicy"):
+        CEM("MlpPolicy", fetch_env(1))
+    with pytest.raises(ValueError, match="MultiInputPolicy needs a Dict"):
+        CEM("MultiInputPolicy", "InvertedPendulum-v5", n_envs=1)
+    with pytest.raises(ValueError, match="unsupported observation space"):
+        CEM("LinearPolicy", DummyVecEnv([TupleObsEnv]))
+    with pytest.raises(ValueError, match="VecNormalize is not supported"):
+        CEM("LinearPolicy", VecNormalize(make_vec_env("InvertedPendulum-v5", n_envs=1)))
+    with pytest.raises(ValueError, match="unknown env id"):
+        CEM("LinearPolicy", "NoSuchEnv-v0")
+    model = CEM("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1), seed=0)
+    with pytest.raises(ValueError, match="pass a vector of length 5"):
+        model.set_actor_vector(np.zeros(4))
+    nan_env = make_vec_env(lambda: PointEnv(nan_reward=True), n_envs=2)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        PGPE("LinearPolicy", nan_env, seed=0).learn(200)
+
+
+def test_discrete_actions_learn_cartpole():
+    model = CEM("LinearPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), seed=0)
+    model.learn(20_000)
+    env = gym.make("CartPole-v1")
+    obs, _ = env.reset(seed=3)
+    total = 0.0
+    for _ in range(500):
+        obs, r, term, trunc, _ = env.step(int(model.predict(obs)[0]))
+        total += r
+        if term or trunc:
+            break
+    assert total >= 400
+
+
+def test_fetch_reach_dict_observations_run():
+    env = fetch_env(4)
+    for policy in ("LinearPolicy", "MultiInputPolicy"):
+        model = CEM(
+            policy,
+            env,
+            seed=0,
+            population_size=8,
+            policy_kwargs={} if policy == "LinearPolicy" else {"net_arch": [16]},
+        )
+        model.learn(400)  # one generation: 8 candidates x 50 steps
+        assert model.n_generations == 1 and model.num_timesteps == 8 * 50
+        assert all(ep["l"] == 50 and np.isfinite(ep["r"]) for ep in model.ep_info_buffer)
+        assert set(model.obs_normalizer.keys) == {"achieved_goal", "desired_goal", "observation"}
+        obs = env.reset()
+        action, _ = model.predict(obs)
+        assert action.shape == (4, 4) and np.all(np.abs(action) <= 1)
+        buf = io.BytesIO()
+        model.save(buf)
+        buf.seek(0)
+        loaded = CEM.load(buf, env=env)
+        np.testing.assert_array_equal(loaded.predict(obs)[0], action)
+
+
+def test_device_and_types():
+    model = CEM("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1), seed=0)
+    assert isinstance(model.policy, LinearPolicy)
+    assert model.device == th.device("cpu")

@@ -1,0 +1,33 @@
+"""Small learning problems with budgets that a broken update would miss."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_policysearch import CEM, PGPE
+
+BUDGET = 60_000  # env steps; both solve InvertedPendulum in about 6k-25k (seeds 0-3)
+
+
+@pytest.mark.parametrize("algo", [CEM, PGPE])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_linear_policy_solves_inverted_pendulum(algo, seed):
+    env = make_vec_env("InvertedPendulum-v5", n_envs=8, seed=seed)
+    model = algo("LinearPolicy", env, seed=seed)
+    model.learn(BUDGET)
+    eval_env = make_vec_env("InvertedPendulum-v5", n_envs=1, seed=100 + seed)
+    mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=5)
+    assert mean_return == pytest.approx(1000.0)
+
+
+def test_frozen_search_does_not_solve_it():
+    """The budget is tight enough that a search without updates (sigma kept, mean kept) fails."""
+    env = make_vec_env("InvertedPendulum-v5", n_envs=8, seed=0)
+    model = CEM("LinearPolicy", env, seed=0)
+    model.search._update = lambda thetas, returns: {}  # type: ignore[method-assign]
+    model.learn(BUDGET)
+    eval_env = make_vec_env("InvertedPendulum-v5", n_envs=1, seed=100)
+    mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=5)
+    assert mean_return < 100
+    assert np.all(model.get_actor_vector() == 0)
