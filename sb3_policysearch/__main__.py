@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> float:
     model.learn(args.steps)
     elapsed = time.perf_counter() - start
     eval_env = make_vec_env(args.env, n_envs=1, seed=args.seed + 10_000)
-    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes)
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, return_episode_rewards=False)
+    assert isinstance(mean, float) and isinstance(std, float)
     print(
         f"{args.algo.upper()} {args.policy} on {args.env}: {model.num_timesteps} env steps in {elapsed:.1f}s, "
         f"{model.n_generations} generations; mean-policy return {mean:.1f} +/- {std:.1f} "

@@ -266,6 +266,8 @@ def test_bad_input_gets_clear_errors():
     model = CEM("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1), seed=0)
     with pytest.raises(ValueError, match="pass a vector of length 5"):
         model.set_actor_vector(np.zeros(4))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        model.set_actor_vector(np.full(5, np.nan))
     nan_env = make_vec_env(lambda: PointEnv(nan_reward=True), n_envs=2)
     with pytest.raises(ValueError, match="NaN or infinite"):
         PGPE("LinearPolicy", nan_env, seed=0).learn(200)
@@ -307,6 +309,16 @@ def test_fetch_reach_dict_observations_run():
         buf.seek(0)
         loaded = CEM.load(buf, env=env)
         np.testing.assert_array_equal(loaded.predict(obs)[0], action)
+
+
+def test_set_actor_vector_moves_policy_and_search():
+    model = CEM("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1), seed=0, normalize_obs=False)
+    v = np.arange(5, dtype=float)
+    model.set_actor_vector(v)
+    np.testing.assert_array_equal(model.search.mean, v)
+    np.testing.assert_allclose(model.policy.action_net.weight.detach().numpy().ravel(), v[:4])
+    obs = np.ones((1, 4), dtype=np.float32)
+    np.testing.assert_allclose(model.predict(obs)[0], np.clip([[v[:4].sum() + v[4]]], -3, 3))
 
 
 def test_device_and_types():

@@ -15,35 +15,54 @@ __all__ = ["ObsNormalizer"]
 
 
 class _Moments:
-    """Running mean and variance with Chan et al.'s parallel merge."""
+    """Running mean and variance with Chan et al.'s parallel merge.
+
+    Pending observations are summed per batch row (per VecEnv slot) without reductions, which keeps the
+    per-step cost to three ufunc calls; rows are reduced once, at :meth:`commit`.
+    """
 
     def __init__(self, shape: tuple[int, ...]):
+        self.shape = shape
         self.mean = np.zeros(shape, dtype=np.float64)
         self.var = np.ones(shape, dtype=np.float64)
         self.count = 0.0
-        self._sum = np.zeros(shape, dtype=np.float64)
-        self._sumsq = np.zeros(shape, dtype=np.float64)
-        self._n = 0.0
+        self._sum: np.ndarray | None = None  # (rows, *shape)
+        self._sumsq: np.ndarray | None = None
+        self._n: np.ndarray | None = None  # (rows,)
 
-    def accumulate(self, batch: np.ndarray) -> None:
-        self._sum += batch.sum(axis=0)
-        self._sumsq += np.square(batch, dtype=np.float64).sum(axis=0)
-        self._n += batch.shape[0]
+    def accumulate(self, batch: np.ndarray, mask: np.ndarray | None) -> None:
+        rows = batch.shape[0]
+        if self._sum is None or self._sum.shape[0] != rows:
+            self.commit()
+            self._sum = np.zeros((rows, *self.shape))
+            self._sumsq = np.zeros((rows, *self.shape))
+            self._n = np.zeros(rows)
+        assert self._sumsq is not None and self._n is not None
+        if mask is None:
+            np.add(self._sum, batch, out=self._sum)
+            np.add(self._sumsq, np.square(batch, dtype=np.float64), out=self._sumsq)
+            self._n += 1.0
+        else:
+            where = mask.reshape(rows, *([1] * len(self.shape)))
+            np.add(self._sum, batch, out=self._sum, where=where)
+            np.add(self._sumsq, np.square(batch, dtype=np.float64), out=self._sumsq, where=where)
+            self._n += mask
 
     def commit(self) -> None:
-        if self._n == 0:
+        if self._sum is None or self._sumsq is None or self._n is None:
             return
-        b_mean = self._sum / self._n
-        b_var = np.maximum(self._sumsq / self._n - b_mean**2, 0.0)
-        total = self.count + self._n
+        n = float(self._n.sum())
+        if n == 0:
+            return
+        b_mean = self._sum.sum(axis=0) / n
+        b_var = np.maximum(self._sumsq.sum(axis=0) / n - b_mean**2, 0.0)
+        total = self.count + n
         delta = b_mean - self.mean
-        m2 = self.var * self.count + b_var * self._n + delta**2 * self.count * self._n / total
-        self.mean = self.mean + delta * self._n / total
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        self.mean = self.mean + delta * n / total
         self.var = m2 / total
         self.count = total
-        self._sum[...] = 0.0
-        self._sumsq[...] = 0.0
-        self._n = 0.0
+        self._sum = self._sumsq = self._n = None
 
 
 class ObsNormalizer:
@@ -72,7 +91,6 @@ class ObsNormalizer:
     def _refresh(self) -> None:
         self._scale = {k: (1.0 / np.sqrt(m.var + self.epsilon)).astype(np.float32) for k, m in self.moments.items()}
         self._shift = {k: m.mean.astype(np.float32) for k, m in self.moments.items()}
-        self._pending: list[tuple[Any, np.ndarray | None]] = []
 
     def _normalize_array(self, x: np.ndarray, key: str | None) -> np.ndarray:
         out = np.subtract(x, self._shift[key], dtype=np.float32)
@@ -95,25 +113,18 @@ class ObsNormalizer:
         return out
 
     def accumulate(self, obs: Any, mask: np.ndarray | None = None) -> None:
-        """Remember a batch of raw observations for the next :meth:`commit` (kept by reference: the caller must
-        not modify ``obs`` in place afterwards).
+        """Add a batch of raw observations to the pending statistics (merged at :meth:`commit`).
 
         :param obs: array or dict of arrays, batch first.
-        :param mask: which rows to use (default all); copied.
+        :param mask: which rows to use (default all).
         """
-        self._pending.append((obs, None if mask is None else mask.copy()))
+        for k in self.keys:
+            self.moments[k].accumulate(obs if k is None else obs[k], mask)
 
     def commit(self) -> None:
-        """Merge the remembered observations into the statistics."""
-        for k in self.keys:
-            rows = [(o if k is None else o[k]) for o, _ in self._pending]
-            if not rows:
-                continue
-            masks = [
-                np.ones(len(r), dtype=bool) if m is None else m for r, (_, m) in zip(rows, self._pending, strict=True)
-            ]
-            self.moments[k].accumulate(np.concatenate(rows)[np.concatenate(masks)])
-            self.moments[k].commit()
+        """Merge the pending observations into the statistics."""
+        for m in self.moments.values():
+            m.commit()
         self._refresh()
 
     @property

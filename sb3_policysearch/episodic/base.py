@@ -286,11 +286,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
         return self.actor.get_vector()
 
     def set_actor_vector(self, vector: np.ndarray) -> None:
-        """Write an actor vector into the policy (``predict`` then acts with it).
+        """Write an actor vector into the policy (``predict`` then acts with it) and centre the search there.
 
         :param vector: vector of length ``self.actor.dim``.
         """
         self.actor.set_vector(vector)
+        self.search.set_mean(vector)
 
     def predict(
         self,
@@ -397,7 +398,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
             obs = np.array(obs, copy=True)
         slot_job = np.full(n_slots, -1)
         ep_return = np.zeros(n_slots)
-        ep_length = np.zeros(n_slots, dtype=np.int64)
+        ep_start = np.zeros(n_slots, dtype=np.int64)  # VecEnv step at which the slot's episode started
+        n_steps = 0
 
         def start(slot: int, job: int) -> None:
             first = self._reset_slot(slot, int(job_seeds[job]))
@@ -408,6 +410,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 obs[slot] = first
             batched.set_slot(slot, thetas[job_cand[job]])
             slot_job[slot] = job
+            ep_start[slot] = n_steps
 
         next_job = 0
         for slot in range(min(n_slots, n_jobs)):
@@ -419,28 +422,30 @@ class EpisodicAlgorithm(BaseAlgorithm):
         assert episodes is not None
         normalizer = self.obs_normalizer
         while n_finished < n_jobs:
-            active = slot_job >= 0
             if normalizer is None:
                 actions = batched.act(obs)
             else:
                 actions = batched.act(normalizer.normalize(obs))
-                normalizer.accumulate(obs, active)
+                normalizer.accumulate(obs, None if n_active == n_slots else slot_job >= 0)
             obs, rewards, dones, infos = env.step(actions)
             self.num_timesteps += n_active
-            ep_return += np.where(active, rewards, 0.0)
-            ep_length += active
-            callback.update_locals(locals())
+            n_steps += 1
+            ep_return += rewards  # idle slots accumulate too: their entries are reset before they are read
+            # what SB3 callbacks read from ``self.locals`` (cheaper than handing over ``locals()`` each step)
+            callback.update_locals(
+                {"self": self, "actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
+            )
             if not callback.on_step():
                 return None
             if not dones.any():
                 continue
-            for done_slot in np.flatnonzero(dones & active):
+            for done_slot in np.flatnonzero(dones & (slot_job >= 0)):
                 slot = int(done_slot)
                 job_returns[slot_job[slot]] = ep_return[slot]
                 elapsed = (time.time_ns() - self.start_time) / 1e9
-                episodes.append({"r": float(ep_return[slot]), "l": int(ep_length[slot]), "t": elapsed})
+                episodes.append({"r": float(ep_return[slot]), "l": n_steps - int(ep_start[slot]), "t": elapsed})
                 n_finished += 1
-                ep_return[slot], ep_length[slot] = 0.0, 0
+                ep_return[slot] = 0.0
                 if next_job < n_jobs:
                     start(slot, next_job)
                     next_job += 1

@@ -88,6 +88,16 @@ class SearchOptimizer(ABC):
         """Covariance of the search distribution."""
         return self.dist.cov
 
+    def set_mean(self, mean: np.ndarray) -> None:
+        """Move the search distribution to ``mean`` (covariance and all other state unchanged).
+
+        :param mean: new mean ``(dim,)``.
+        """
+        arr = np.asarray(mean, dtype=np.float64).reshape(-1)
+        if arr.shape[0] != self.dim or not np.all(np.isfinite(arr)):
+            raise ValueError(f"mean must be a finite vector of length {self.dim}, got shape {arr.shape}")
+        self.dist.mean = arr.copy()
+
     def ask(self, n: int | None = None) -> np.ndarray:
         """Sample a population from the search distribution.
 
