@@ -199,9 +199,9 @@ def report(runs: list[dict[str, Any]], tput: list[dict[str, Any]], algos: list[s
         "",
         "Median of 5 alternating measurements, steady state (after the first generations). The last column "
         "is the share of learn()'s time spent inside VecEnv.step: one minus it is the engine's own overhead "
-        "(batched forward, bookkeeping, resets, callbacks, updates). The rest of the gap to random actions "
-        "is the simulator itself, which steps more slowly under the searched policies' actions than under "
-        "uniform random ones.",
+        "(batched forward, bookkeeping, resets, callbacks, updates). The rest of the difference to random "
+        "actions is the simulator itself: its cost per step depends on the actions, so it can step faster "
+        "(ratios above 1) or slower under the searched policies than under uniform random actions.",
         "",
         "| env | algo | VecEnv slots | learn() env steps/s | random-action env steps/s | ratio (target >= 0.9) "
         "| share of learn() inside VecEnv.step |",

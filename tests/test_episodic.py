@@ -325,3 +325,17 @@ def test_device_and_types():
     model = CEM("LinearPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1), seed=0)
     assert isinstance(model.policy, LinearPolicy)
     assert model.device == th.device("cpu")
+
+
+def test_subproc_vec_env_gives_the_same_run_as_dummy_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    results = []
+    for vec_env_cls in (DummyVecEnv, SubprocVecEnv):
+        env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0, vec_env_cls=vec_env_cls)
+        model = PGPE("LinearPolicy", env, seed=3, population_size=6)
+        model.learn(2000)
+        results.append((model.num_timesteps, model.get_actor_vector()))
+        env.close()
+    assert results[0][0] == results[1][0]
+    np.testing.assert_array_equal(results[0][1], results[1][1])
