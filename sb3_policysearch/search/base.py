@@ -39,6 +39,8 @@ class SearchOptimizer(ABC):
     """
 
     name: ClassVar[str] = ""
+    #: attributes (hyperparameters and scalar state) that :meth:`state_dict` saves besides the distribution
+    state_attributes: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
         self,
@@ -177,10 +179,11 @@ class SearchOptimizer(ABC):
         self._load_extra_state(state)
 
     def _extra_state(self) -> dict[str, Any]:
-        return {}
+        return {key: getattr(self, key) for key in self.state_attributes}
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        return None
+        for key in self.state_attributes:
+            setattr(self, key, state[key])
 
     # ------------------------------------------------------------------ helpers
     def _n(self, n: int | None) -> int:

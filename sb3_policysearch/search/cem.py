@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from sb3_policysearch.search.base import SearchOptimizer
@@ -38,6 +36,7 @@ class CEMOptimizer(SearchOptimizer):
     """
 
     name = "cem"
+    state_attributes = ("elite_fraction", "smoothing", "extra_noise", "noise_decay", "sigma0")
 
     def __init__(
         self,
@@ -97,19 +96,3 @@ class CEMOptimizer(SearchOptimizer):
             cov = (1.0 - alpha) * (diff.T @ diff) / n_e + alpha * self.dist.cov + noise * np.eye(self.dim)
             self.dist = Gaussian(mean, cov=cov)
         return {"elite_threshold": float(np.sort(returns)[-n_e]), "extra_noise": noise}
-
-    def _extra_state(self) -> dict[str, Any]:
-        return {
-            "elite_fraction": self.elite_fraction,
-            "smoothing": self.smoothing,
-            "extra_noise": self.extra_noise,
-            "noise_decay": self.noise_decay,
-            "sigma0": self.sigma0,
-        }
-
-    def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self.elite_fraction = float(state["elite_fraction"])
-        self.smoothing = float(state["smoothing"])
-        self.extra_noise = float(state["extra_noise"])
-        self.noise_decay = float(state["noise_decay"])
-        self.sigma0 = float(state["sigma0"])

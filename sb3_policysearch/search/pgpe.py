@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from sb3_policysearch.search.base import SearchOptimizer, default_population_size
@@ -59,6 +57,14 @@ class PGPEOptimizer(SearchOptimizer):
     """
 
     name = "pgpe"
+    state_attributes = (
+        "learning_rate",
+        "sigma_learning_rate",
+        "max_log_std_change",
+        "symmetric",
+        "return_transform",
+        "min_sigma",
+    )
 
     def __init__(
         self,
@@ -142,21 +148,3 @@ class PGPEOptimizer(SearchOptimizer):
         new_sigma = np.maximum(sigma * np.exp(log_step), self.min_sigma)
         self.dist = DiagGaussian(mu + self.learning_rate * mean_step, new_sigma)
         return {"mean_step_norm": float(np.linalg.norm(self.learning_rate * mean_step))}
-
-    def _extra_state(self) -> dict[str, Any]:
-        return {
-            "learning_rate": self.learning_rate,
-            "sigma_learning_rate": self.sigma_learning_rate,
-            "max_log_std_change": self.max_log_std_change,
-            "symmetric": self.symmetric,
-            "return_transform": self.return_transform,
-            "min_sigma": self.min_sigma,
-        }
-
-    def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self.learning_rate = float(state["learning_rate"])
-        self.sigma_learning_rate = float(state["sigma_learning_rate"])
-        self.max_log_std_change = float(state["max_log_std_change"])
-        self.symmetric = bool(state["symmetric"])
-        self.return_transform = state["return_transform"]
-        self.min_sigma = float(state["min_sigma"])
