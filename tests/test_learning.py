@@ -5,12 +5,12 @@ import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_policysearch import CEM, PGPE
+from sb3_policysearch import CEM, PGPE, REPS, RWR
 
-BUDGET = 60_000  # env steps; both solve InvertedPendulum in about 6k-25k (seeds 0-3)
+BUDGET = 60_000  # env steps; each solves InvertedPendulum in about 6k-25k (seeds 0-3)
 
 
-@pytest.mark.parametrize("algo", [CEM, PGPE])
+@pytest.mark.parametrize("algo", [CEM, PGPE, REPS, RWR])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_linear_policy_solves_inverted_pendulum(algo, seed):
     env = make_vec_env("InvertedPendulum-v5", n_envs=8, seed=seed)

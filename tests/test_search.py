@@ -19,6 +19,9 @@ CONFIGS = [
     ("pgpe", {}),
     ("pgpe", {"return_transform": "rank"}),
     ("pgpe", {"symmetric": False, "population_size": 40}),
+    ("reps", {}),
+    ("reps", {"diagonal": True}),
+    ("rwr", {}),
 ]
 
 
@@ -68,7 +71,7 @@ def test_state_of_another_optimizer_is_rejected():
         search.make("cem", 4).load_state_dict(state)
 
 
-@pytest.mark.parametrize("name", ["cem", "pgpe"])
+@pytest.mark.parametrize("name", ["cem", "pgpe", "reps", "rwr"])
 def test_bad_input_is_named(name):
     opt = search.make(name, 3, seed=0)
     x = opt.ask()

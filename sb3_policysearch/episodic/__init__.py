@@ -4,5 +4,7 @@ from sb3_policysearch.episodic.actor import ActorParameters, ActorSpec, BatchedA
 from sb3_policysearch.episodic.base import EpisodicAlgorithm
 from sb3_policysearch.episodic.cem import CEM
 from sb3_policysearch.episodic.pgpe import PGPE
+from sb3_policysearch.episodic.reps import REPS
+from sb3_policysearch.episodic.rwr import RWR
 
-__all__ = ["CEM", "PGPE", "ActorParameters", "ActorSpec", "BatchedActor", "EpisodicAlgorithm"]
+__all__ = ["CEM", "PGPE", "REPS", "RWR", "ActorParameters", "ActorSpec", "BatchedActor", "EpisodicAlgorithm"]

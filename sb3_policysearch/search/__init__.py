@@ -24,6 +24,8 @@ from sb3_policysearch.search.gaussian import (
     default_context_features,
 )
 from sb3_policysearch.search.pgpe import PGPEOptimizer
+from sb3_policysearch.search.reps import REPSOptimizer
+from sb3_policysearch.search.rwr import RWROptimizer
 
 __all__ = [
     "REGISTRY",
@@ -32,6 +34,8 @@ __all__ = [
     "DiagGaussian",
     "Gaussian",
     "PGPEOptimizer",
+    "REPSOptimizer",
+    "RWROptimizer",
     "SearchOptimizer",
     "default_context_features",
     "default_population_size",
@@ -54,7 +58,7 @@ def register(cls: type[SearchOptimizer]) -> type[SearchOptimizer]:
     return cls
 
 
-for _cls in (CEMOptimizer, PGPEOptimizer):
+for _cls in (CEMOptimizer, PGPEOptimizer, REPSOptimizer, RWROptimizer):
     register(_cls)
 
 

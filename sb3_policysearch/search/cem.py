@@ -36,6 +36,8 @@ class CEMOptimizer(SearchOptimizer):
     """
 
     name = "cem"
+    #: divide the refitted covariance by ``1 - sum w^2`` (off for CEM: the textbook ML fit)
+    unbiased_fit = False
     state_attributes = ("elite_fraction", "smoothing", "extra_noise", "noise_decay", "sigma0")
 
     def __init__(
@@ -82,17 +84,27 @@ class CEMOptimizer(SearchOptimizer):
         """
         return min(n, max(2, int(np.ceil(self.elite_fraction * n))))
 
+    def sample_weights(self, returns: np.ndarray) -> np.ndarray:
+        """The weights of the maximum-likelihood refit: uniform over the elites, zero elsewhere.
+
+        :param returns: returns ``(n,)``.
+        :return: normalised weights ``(n,)``.
+        """
+        n_e = self.n_elite(returns.shape[0])
+        w = np.zeros(returns.shape[0])
+        w[np.argsort(-returns, kind="stable")[:n_e]] = 1.0 / n_e
+        return w
+
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
-        n_e = self.n_elite(thetas.shape[0])
-        elite = thetas[np.argsort(-returns, kind="stable")[:n_e]]
+        w = self.sample_weights(returns)
+        fitted = type(self.dist).fit(thetas, w, unbiased=self.unbiased_fit)
         alpha = self.smoothing
         noise = self.extra_noise * self.sigma0**2 * self.noise_decay**self.generation
-        mean = (1.0 - alpha) * elite.mean(axis=0) + alpha * self.dist.mean
+        mean = (1.0 - alpha) * fitted.mean + alpha * self.dist.mean
         if isinstance(self.dist, DiagGaussian):
-            var = (1.0 - alpha) * elite.var(axis=0) + alpha * self.dist.std**2 + noise
+            var = (1.0 - alpha) * np.diag(fitted.cov) + alpha * self.dist.std**2 + noise
             self.dist = DiagGaussian(mean, np.sqrt(np.maximum(var, 1e-300)))
         else:
-            diff = elite - elite.mean(axis=0)
-            cov = (1.0 - alpha) * (diff.T @ diff) / n_e + alpha * self.dist.cov + noise * np.eye(self.dim)
+            cov = (1.0 - alpha) * fitted.cov + alpha * self.dist.cov + noise * np.eye(self.dim)
             self.dist = Gaussian(mean, cov=cov)
-        return {"elite_threshold": float(np.sort(returns)[-n_e]), "extra_noise": noise}
+        return {"effective_samples": float(1.0 / np.sum(w**2)), "extra_noise": noise}

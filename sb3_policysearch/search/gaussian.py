@@ -42,6 +42,19 @@ def _check_samples(x: np.ndarray, dim: int) -> np.ndarray:
     return x
 
 
+def _normalised_weights(n: int, weights: np.ndarray | None) -> np.ndarray:
+    if weights is None:
+        return np.full(n, 1.0 / n)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (n,) or np.any(w < 0) or not np.all(np.isfinite(w)) or np.sum(w) <= 0:
+        raise ValueError(f"weights must be {n} finite non-negative numbers with a positive sum")
+    return w / np.sum(w)
+
+
+def _bias_correction(w: np.ndarray, unbiased: bool) -> float:
+    return max(1.0 - float(w @ w), 1e-12) if unbiased else 1.0
+
+
 class Gaussian:
     """``N(mean, L L^T)`` with a full covariance kept as its lower Cholesky factor ``L``.
 
@@ -144,18 +157,20 @@ class Gaussian:
         return cls(mean, cov=inv_lp.T @ inv_lp)
 
     @classmethod
-    def fit(cls, x: np.ndarray, weights: np.ndarray | None = None) -> Gaussian:
+    def fit(cls, x: np.ndarray, weights: np.ndarray | None = None, unbiased: bool = False) -> Gaussian:
         """Weighted maximum-likelihood fit: ``mu = sum w x / sum w``, ``Sigma = sum w (x-mu)(x-mu)' / sum w``.
 
         :param x: samples ``(n, d)``.
         :param weights: non-negative weights ``(n,)`` (default uniform).
+        :param unbiased: divide the covariance by ``1 - sum w_i^2`` (normalised ``w``), the unbiased weighted
+            estimate, which keeps few effective samples from shrinking the covariance.
         :return: the fitted Gaussian (diagonal jitter added if the sample covariance is singular).
         """
         x = np.asarray(x, dtype=np.float64)
-        w = np.full(x.shape[0], 1.0 / x.shape[0]) if weights is None else np.asarray(weights) / np.sum(weights)
+        w = _normalised_weights(x.shape[0], weights)
         mean = w @ x
         diff = x - mean
-        return cls(mean, cov=(diff * w[:, None]).T @ diff)
+        return cls(mean, cov=(diff * w[:, None]).T @ diff / _bias_correction(w, unbiased))
 
     def copy(self) -> Gaussian:
         """A deep copy."""
@@ -248,17 +263,18 @@ class DiagGaussian:
         return cls(linear / prec, prec**-0.5)
 
     @classmethod
-    def fit(cls, x: np.ndarray, weights: np.ndarray | None = None) -> DiagGaussian:
+    def fit(cls, x: np.ndarray, weights: np.ndarray | None = None, unbiased: bool = False) -> DiagGaussian:
         """Weighted maximum-likelihood fit of mean and per-coordinate variances.
 
         :param x: samples ``(n, d)``.
         :param weights: non-negative weights ``(n,)`` (default uniform).
+        :param unbiased: divide the variances by ``1 - sum w_i^2`` (see :meth:`Gaussian.fit`).
         :return: the fitted Gaussian (variances floored at ``1e-300``).
         """
         x = np.asarray(x, dtype=np.float64)
-        w = np.full(x.shape[0], 1.0 / x.shape[0]) if weights is None else np.asarray(weights) / np.sum(weights)
+        w = _normalised_weights(x.shape[0], weights)
         mean = w @ x
-        var = w @ (x - mean) ** 2
+        var = w @ (x - mean) ** 2 / _bias_correction(w, unbiased)
         return cls(mean, np.sqrt(np.maximum(var, 1e-300)))
 
     def copy(self) -> DiagGaussian:

@@ -1,0 +1,63 @@
+"""Reward-weighted regression (success matching) as an SB3 algorithm."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_policysearch.episodic.base import EpisodicAlgorithm
+
+__all__ = ["RWR"]
+
+
+class RWR(EpisodicAlgorithm):
+    """Reward-weighted regression / success matching in the parameter space of an SB3 policy (update:
+    :class:`sb3_policysearch.search.RWROptimizer`).
+
+    :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
+    :param env: env, VecEnv or env id.
+    :param sigma: initial search standard deviation.
+    :param population_size: candidates per generation.
+    :param beta: temperature of the exponential return transformation.
+    :param diagonal: diagonal instead of full covariance.
+    :param smoothing: weight kept on the previous distribution.
+    :param extra_noise: decaying extra variance, in units of ``sigma^2``.
+    :param noise_decay: per-generation decay of the extra noise.
+    :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
+    """
+
+    optimizer_name = "rwr"
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        sigma: float = 0.5,
+        population_size: int | None = None,
+        beta: float = 5.0,
+        diagonal: bool = False,
+        smoothing: float = 0.0,
+        extra_noise: float = 0.3,
+        noise_decay: float = 0.98,
+        init_policy: BasePolicy | BaseAlgorithm | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        super().__init__(
+            policy,
+            env,
+            sigma=sigma,
+            population_size=population_size,
+            init_policy=init_policy,
+            search_kwargs=dict(
+                beta=beta, diagonal=diagonal, smoothing=smoothing, extra_noise=extra_noise, noise_decay=noise_decay
+            ),
+            device=device,
+            _init_setup_model=_init_setup_model,
+            **kwargs,
+        )
