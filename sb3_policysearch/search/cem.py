@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from sb3_policysearch.search.base import SearchOptimizer
@@ -38,7 +40,13 @@ class CEMOptimizer(SearchOptimizer):
     name = "cem"
     #: divide the refitted covariance by ``1 - sum w^2`` (off for CEM: the textbook ML fit)
     unbiased_fit = False
-    state_attributes = ("elite_fraction", "smoothing", "extra_noise", "noise_decay", "sigma0")
+    state_attributes: ClassVar[tuple[str, ...]] = (
+        "elite_fraction",
+        "smoothing",
+        "extra_noise",
+        "noise_decay",
+        "sigma0",
+    )
 
     def __init__(
         self,
