@@ -11,10 +11,10 @@ import time
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_policysearch import CEM, PGPE, REPS, RWR
+from sb3_policysearch import CEM, MORE, PGPE, REPS, RWR
 from sb3_policysearch.envs import ensure_registered
 
-ALGOS = {"cem": CEM, "pgpe": PGPE, "reps": REPS, "rwr": RWR}
+ALGOS = {"cem": CEM, "more": MORE, "pgpe": PGPE, "reps": REPS, "rwr": RWR}
 
 
 def main(argv: list[str] | None = None) -> float:

@@ -16,12 +16,12 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from sb3_policysearch import CEM, PGPE, REPS, RWR, LinearPolicy
+from sb3_policysearch import CEM, MORE, PGPE, REPS, RWR, LinearPolicy
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import BatchedActor
 from tests.envs import PointEnv, TupleObsEnv
 
-ALGOS = [CEM, PGPE, REPS, RWR]
+ALGOS = [CEM, PGPE, REPS, RWR, MORE]
 
 
 class LinearExtractor(BaseFeaturesExtractor):

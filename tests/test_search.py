@@ -22,6 +22,7 @@ CONFIGS = [
     ("reps", {}),
     ("reps", {"diagonal": True}),
     ("rwr", {}),
+    ("more", {}),
 ]
 
 
@@ -71,7 +72,7 @@ def test_state_of_another_optimizer_is_rejected():
         search.make("cem", 4).load_state_dict(state)
 
 
-@pytest.mark.parametrize("name", ["cem", "pgpe", "reps", "rwr"])
+@pytest.mark.parametrize("name", ["cem", "pgpe", "reps", "rwr", "more"])
 def test_bad_input_is_named(name):
     opt = search.make(name, 3, seed=0)
     x = opt.ask()

@@ -23,6 +23,7 @@ from sb3_policysearch.search.gaussian import (
     Gaussian,
     default_context_features,
 )
+from sb3_policysearch.search.more import MOREOptimizer
 from sb3_policysearch.search.pgpe import PGPEOptimizer
 from sb3_policysearch.search.reps import REPSOptimizer
 from sb3_policysearch.search.rwr import RWROptimizer
@@ -33,6 +34,7 @@ __all__ = [
     "ContextualGaussian",
     "DiagGaussian",
     "Gaussian",
+    "MOREOptimizer",
     "PGPEOptimizer",
     "REPSOptimizer",
     "RWROptimizer",
@@ -58,7 +60,7 @@ def register(cls: type[SearchOptimizer]) -> type[SearchOptimizer]:
     return cls
 
 
-for _cls in (CEMOptimizer, PGPEOptimizer, REPSOptimizer, RWROptimizer):
+for _cls in (CEMOptimizer, PGPEOptimizer, REPSOptimizer, RWROptimizer, MOREOptimizer):
     register(_cls)
 
 

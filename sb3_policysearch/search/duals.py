@@ -6,6 +6,8 @@
   ``g(eta) = eta * epsilon + max R + eta * log sum_i u_i exp((R_i - max R) / eta)``
 
   with optimal weights ``p_i ∝ u_i exp(R_i / eta)``.
+* :func:`solve_more_dual`: MORE (Abdolmaleki et al. 2015): the same objective with the entropy bound
+  ``H(pi) >= beta`` and a quadratic surrogate of the return, solved in closed form for ``(eta, omega)``.
 * :func:`interpolate_to_bounds`: move a fitted Gaussian back towards the old one until ``KL(new || old) <=
   epsilon`` and ``H(new) >= H(old) - gamma`` hold exactly (the sample-based weights bound the KL of the weights,
   not of the fitted Gaussian).
@@ -16,11 +18,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
+from sb3_policysearch.search.linalg import gaussian_kl
 
-__all__ = ["RepsSolution", "interpolate_to_bounds", "reps_dual", "solve_reps_dual"]
+__all__ = [
+    "MoreSolution",
+    "RepsSolution",
+    "interpolate_to_bounds",
+    "more_closed_form",
+    "more_dual",
+    "more_eta_lower_bound",
+    "reps_dual",
+    "solve_more_dual",
+    "solve_reps_dual",
+]
 
 _LOG_ETA_MIN, _LOG_ETA_MAX = np.log(1e-8), np.log(1e8)
 
@@ -164,3 +178,120 @@ def interpolate_to_bounds(
         else:
             hi = mid
     return _interpolate(old, new, lo), lo
+
+
+@dataclass
+class MoreSolution:
+    """Solution of the MORE dual in whitened coordinates (old distribution ``N(0, I)``).
+
+    :param eta: KL multiplier.
+    :param omega: entropy multiplier.
+    :param mean: new mean (whitened).
+    :param cov: new covariance (whitened).
+    """
+
+    eta: float
+    omega: float
+    mean: np.ndarray
+    cov: np.ndarray
+
+
+def more_closed_form(quad: np.ndarray, lin: np.ndarray, eta: float, omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """The MORE update in whitened coordinates (Abdolmaleki et al. 2015, the lecture's "Fit Return Function"):
+    precision ``F = (eta I - 2 A) / (eta + omega)``, linear part ``f = a / (eta + omega)``.
+
+    :param quad: surrogate ``A``.
+    :param lin: surrogate ``a``.
+    :param eta: KL multiplier (``eta I - 2 A`` must be positive definite).
+    :param omega: entropy multiplier.
+    :return: the new mean ``F^-1 f`` and covariance ``F^-1``.
+    """
+    d = lin.shape[0]
+    chol = np.linalg.cholesky((eta * np.eye(d) - 2.0 * quad) / (eta + omega))
+    inv_chol = scipy.linalg.solve_triangular(chol, np.eye(d), lower=True)
+    cov = inv_chol.T @ inv_chol
+    return cov @ (lin / (eta + omega)), 0.5 * (cov + cov.T)
+
+
+def more_dual(
+    eta: float, omega: float, quad: np.ndarray, lin: np.ndarray, epsilon: float, entropy_bound: float | None
+) -> tuple[float, np.ndarray]:
+    """The MORE dual ``g(eta, omega)`` and its gradient, in whitened coordinates.
+
+    ``g = eta eps - omega beta + (eta + omega) log Z``, ``Z = ∫ N(z|0,I)^(eta/(eta+omega)) exp(R(z)/(eta+omega))``,
+    which for the quadratic surrogate is
+
+    ``g = eta eps - omega beta - eta d log(2 pi) / 2 + (eta + omega) (d log(2 pi) - log|F| + f' F^-1 f) / 2``
+
+    (the constant ``a0`` dropped), with gradient ``(eps - KL(pi* || pi_old), H(pi*) - beta)``.
+
+    :param eta: KL multiplier.
+    :param omega: entropy multiplier (0 when there is no entropy bound).
+    :param quad: surrogate ``A``.
+    :param lin: surrogate ``a``.
+    :param epsilon: KL bound.
+    :param entropy_bound: lower bound ``beta`` on the new entropy (whitened), or None.
+    :return: ``(g, grad)``; ``g = inf`` where ``eta I - 2A`` is not positive definite.
+    """
+    d = lin.shape[0]
+    beta = 0.0 if entropy_bound is None else entropy_bound
+    try:
+        chol = np.linalg.cholesky((eta * np.eye(d) - 2.0 * quad) / (eta + omega))
+    except np.linalg.LinAlgError:
+        return float("inf"), np.array([-1.0, 0.0])
+    f = lin / (eta + omega)
+    v = scipy.linalg.solve_triangular(chol, f, lower=True)
+    log_det_f = 2.0 * float(np.sum(np.log(np.diag(chol))))
+    log2pi = float(np.log(2.0 * np.pi))
+    g = eta * epsilon - omega * beta - 0.5 * eta * d * log2pi + 0.5 * (eta + omega) * (d * log2pi - log_det_f + v @ v)
+    mean, cov = more_closed_form(quad, lin, eta, omega)
+    kl = gaussian_kl(mean, np.linalg.cholesky(cov), np.zeros(d), np.ones(d))
+    entropy = 0.5 * (d * (log2pi + 1.0) - log_det_f)
+    return g, np.array([epsilon - kl, (entropy - beta) if entropy_bound is not None else 0.0])
+
+
+def more_eta_lower_bound(quad: np.ndarray) -> float:
+    """Smallest ``eta`` for which ``eta I - 2 A`` is positive definite (plus a relative margin).
+
+    :param quad: surrogate ``A``.
+    :return: the bound (``>= 1e-10``).
+    """
+    top = float(np.linalg.eigvalsh(2.0 * quad)[-1])
+    return max(top * (1.0 + 1e-6) + 1e-10, 1e-10)
+
+
+def solve_more_dual(
+    quad: np.ndarray,
+    lin: np.ndarray,
+    epsilon: float,
+    entropy_bound: float | None,
+    init: tuple[float, float] | None = None,
+) -> MoreSolution:
+    """Minimise the MORE dual over ``eta > eta_min`` (``eta I - 2A`` positive definite) and ``omega >= 0``.
+
+    L-BFGS-B with the analytic gradient, warm-started from the previous ``(eta, omega)``; ``eta``'s lower
+    bound comes from the eigenvalues of ``2A``, so the new precision is positive definite by construction and
+    the model is never clipped.
+
+    :param quad: surrogate ``A`` (whitened).
+    :param lin: surrogate ``a`` (whitened).
+    :param epsilon: KL bound.
+    :param entropy_bound: lower bound on the new (whitened) entropy, or None.
+    :param init: previous ``(eta, omega)``.
+    :return: the solution.
+    """
+    eta_min = more_eta_lower_bound(quad)
+    eta0, omega0 = init if init is not None else (1.0, 1.0)
+    x0 = np.array([max(eta0, 2.0 * eta_min, 1e-6), omega0 if entropy_bound is not None else 0.0])
+    bounds = [(eta_min, 1e10), (0.0, 1e10 if entropy_bound is not None else 0.0)]
+    res = scipy.optimize.minimize(
+        lambda x: more_dual(x[0], x[1], quad, lin, epsilon, entropy_bound),
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={"maxiter": 500, "ftol": 1e-14, "gtol": 1e-10},
+    )
+    eta, omega = float(res.x[0]), float(res.x[1])
+    mean, cov = more_closed_form(quad, lin, eta, omega)
+    return MoreSolution(eta=eta, omega=omega, mean=mean, cov=cov)

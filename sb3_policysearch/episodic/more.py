@@ -1,0 +1,67 @@
+"""MORE as an SB3 algorithm."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_policysearch.episodic.base import EpisodicAlgorithm
+
+__all__ = ["MORE"]
+
+
+class MORE(EpisodicAlgorithm):
+    """Model-based relative entropy stochastic search in the parameter space of an SB3 policy (update:
+    :class:`sb3_policysearch.search.MOREOptimizer`).
+
+    :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
+    :param env: env, VecEnv or env id.
+    :param sigma: initial search standard deviation.
+    :param population_size: new candidates per generation.
+    :param epsilon: KL bound per update.
+    :param entropy_loss: initial (and, by default, smallest) entropy-loss bound.
+    :param max_entropy_loss: largest entropy-loss bound (None: the KL bound alone).
+    :param adapt_entropy: adapt the entropy-loss bound to the model's out-of-sample fit.
+    :param pool_size: samples the quadratic model is fitted to.
+    :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
+    """
+
+    optimizer_name = "more"
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        sigma: float = 0.5,
+        population_size: int | None = None,
+        epsilon: float = 0.5,
+        entropy_loss: float = 0.1,
+        max_entropy_loss: float | None = None,
+        adapt_entropy: bool = True,
+        pool_size: int | None = None,
+        init_policy: BasePolicy | BaseAlgorithm | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        super().__init__(
+            policy,
+            env,
+            sigma=sigma,
+            population_size=population_size,
+            init_policy=init_policy,
+            search_kwargs=dict(
+                epsilon=epsilon,
+                entropy_loss=entropy_loss,
+                max_entropy_loss=max_entropy_loss,
+                adapt_entropy=adapt_entropy,
+                pool_size=pool_size,
+            ),
+            device=device,
+            _init_setup_model=_init_setup_model,
+            **kwargs,
+        )

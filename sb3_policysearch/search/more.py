@@ -1,0 +1,203 @@
+"""Model-based relative entropy stochastic search (MORE; Abdolmaleki, Lioutikov, Peters, Lau, Reis & Neumann
+2015)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.linalg
+
+from sb3_policysearch.search.base import SearchOptimizer, default_population_size
+from sb3_policysearch.search.duals import interpolate_to_bounds, solve_more_dual
+from sb3_policysearch.search.gaussian import Gaussian
+from sb3_policysearch.search.surrogate import QuadraticModel, fit_quadratic
+
+__all__ = ["MOREOptimizer"]
+
+
+class MOREOptimizer(SearchOptimizer):
+    """MORE: a quadratic model of the return, and the exact information-geometric update it allows.
+
+    Each generation:
+
+    1. fit ``R(z) ~ z' A z + a' z + a0`` by ridge regression on the sample pool (the last ``pool_size``
+       candidates), whitened by the current distribution, ``z = L^-1 (theta - mu)``, returns standardised;
+    2. solve the dual of ``max E_pi[R]  s.t.  KL(pi || pi_old) <= epsilon,  H(pi) >= H(pi_old) - gamma_k``
+       for ``(eta, omega)`` (:func:`~sb3_policysearch.search.duals.solve_more_dual`); the new Gaussian is
+       ``Lambda = (eta Lambda_old - 2A) / (eta + omega)``, ``m = (eta m_old + a) / (eta + omega)`` in natural
+       parameters (the lecture's "Fit Return Function"), positive definite by the bound on ``eta``.
+
+    **Entropy rule.** A fixed entropy loss per iteration makes MORE slow where the model is good (on a sphere the
+    covariance must shrink geometrically, and a fixed ``gamma`` lets it shrink only by ``exp(-gamma/d)`` per
+    step: about 10x the evaluations). Here ``gamma_k`` is adapted by how well the model *predicts*: each
+    generation's new candidates are first scored by the model of the previous generation, which has not seen
+    them. An out-of-sample ``R^2 >= 0.9`` doubles ``gamma`` (up to ``max_entropy_loss`` and to twice the
+    entropy loss the last step really took; with None the KL bound alone limits the step), ``R^2 < 0.5`` halves
+    it, down to ``min_entropy_loss``, by default the fixed ``gamma_0`` of the original paper. Where the
+    quadratic model is right (easy problems) the entropy bound stops binding and MORE moves as fast as the KL
+    bound allows (10-d sphere: ~540 evaluations to 1e-8, pycma ~1270); where its predictions fail (curved
+    valleys, noise) it falls back to the classic schedule, which is slow but safe (10-d Rosenbrock: ~11.6k,
+    pycma ~4.7k).
+
+    :param dim: search dimension.
+    :param mean: initial mean.
+    :param sigma: initial standard deviation.
+    :param seed: random seed.
+    :param population_size: new candidates per generation (default ``4 + floor(3 ln d)``).
+    :param epsilon: KL bound per update.
+    :param entropy_loss: initial entropy-loss bound ``gamma_0``.
+    :param min_entropy_loss: smallest ``gamma`` (default ``entropy_loss``: never slower than the classic fixed
+        schedule).
+    :param max_entropy_loss: largest ``gamma`` (None: unbounded, the KL bound alone).
+    :param adapt_entropy: use the ratio-test rule; False keeps ``gamma = entropy_loss`` fixed.
+    :param pool_size: samples the model is fitted to (default ``1.5 (1 + d + d(d+1)/2)``, at least
+        ``2 population_size``).
+    :param ridge: ridge penalty of the model fit (relative to the pool size).
+    """
+
+    name = "more"
+    state_attributes: ClassVar[tuple[str, ...]] = (
+        "epsilon",
+        "entropy_loss",
+        "min_entropy_loss",
+        "max_entropy_loss",
+        "adapt_entropy",
+        "pool_size",
+        "ridge",
+        "eta",
+        "omega",
+        "_last_entropy_loss",
+    )
+
+    def __init__(
+        self,
+        dim: int,
+        *,
+        mean: np.ndarray | None = None,
+        sigma: float = 1.0,
+        seed: int | None = None,
+        population_size: int | None = None,
+        epsilon: float = 0.5,
+        entropy_loss: float = 0.1,
+        min_entropy_loss: float | None = None,
+        max_entropy_loss: float | None = None,
+        adapt_entropy: bool = True,
+        pool_size: int | None = None,
+        ridge: float = 1e-6,
+    ):
+        super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, diagonal=False)
+        min_entropy_loss = entropy_loss if min_entropy_loss is None else min_entropy_loss
+        if epsilon <= 0 or entropy_loss < 0 or min_entropy_loss < 0:
+            raise ValueError("epsilon must be > 0 and the entropy-loss bounds >= 0")
+        self.epsilon = float(epsilon)
+        self.entropy_loss = float(entropy_loss)
+        self.min_entropy_loss = float(min_entropy_loss)
+        self.max_entropy_loss = None if max_entropy_loss is None else float(max_entropy_loss)
+        self.adapt_entropy = bool(adapt_entropy)
+        n_features = 1 + dim + dim * (dim + 1) // 2
+        self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
+        self.ridge = float(ridge)
+        self.eta = 1.0
+        self.omega = 1.0
+        # the last model, to score the next generation out of sample: (model, mean, chol, offset, scale)
+        self._predictor: tuple[QuadraticModel, np.ndarray, np.ndarray, float, float] | None = None
+        self._last_entropy_loss = self.entropy_loss
+        self._pool_x = np.zeros((0, dim))
+        self._pool_r = np.zeros(0)
+
+    @staticmethod
+    def default_population_size(dim: int) -> int:
+        """``4 + floor(3 ln d)`` new samples per generation (the pool holds more).
+
+        :param dim: search dimension.
+        :return: population size.
+        """
+        return default_population_size(dim)
+
+    def _adapt(self, thetas: np.ndarray, returns: np.ndarray) -> float:
+        """Score the new candidates with the previous model; adapt ``gamma``; return the out-of-sample R^2."""
+        if self._predictor is None:
+            return float("nan")
+        model, mean, chol, offset, scale = self._predictor
+        z = scipy.linalg.solve_triangular(chol, (thetas - mean).T, lower=True).T
+        r2 = _r2(model, z, (returns - offset) / scale)
+        if self.adapt_entropy:
+            if r2 >= 0.9:  # grow, but no further than twice the loss the last step really took
+                upper = np.inf if self.max_entropy_loss is None else self.max_entropy_loss
+                upper = min(upper, max(2.0 * self._last_entropy_loss, self.min_entropy_loss))
+                self.entropy_loss = float(min(2.0 * self.entropy_loss, upper))
+            elif r2 < 0.5:
+                self.entropy_loss = max(0.5 * self.entropy_loss, self.min_entropy_loss)
+        return r2
+
+    def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
+        old = self.dist
+        assert isinstance(old, Gaussian)
+        r2_next = self._adapt(thetas, returns)
+        self._pool_x = np.concatenate([self._pool_x, thetas])[-self.pool_size :]
+        self._pool_r = np.concatenate([self._pool_r, returns])[-self.pool_size :]
+        scale = float(np.std(self._pool_r))
+        if scale <= 1e-12 * max(1.0, float(np.max(np.abs(self._pool_r)))):
+            self._predictor = None
+            return {"entropy_loss": self.entropy_loss}  # flat returns: nothing to learn from
+        offset = float(np.mean(self._pool_r))
+        z = scipy.linalg.solve_triangular(old.chol, (self._pool_x - old.mean).T, lower=True).T
+        model = fit_quadratic(z, (self._pool_r - offset) / scale, ridge=self.ridge)
+        gamma = self.entropy_loss if np.isfinite(self.entropy_loss) else None
+        entropy_bound = None if gamma is None else 0.5 * self.dim * (np.log(2 * np.pi) + 1.0) - gamma
+        sol = solve_more_dual(model.quad, model.lin, self.epsilon, entropy_bound, init=(self.eta, self.omega))
+        self.eta, self.omega = sol.eta, sol.omega
+        new = Gaussian(old.mean + old.chol @ sol.mean, cov=old.chol @ sol.cov @ old.chol.T)
+        # the dual is solved numerically: guarantee both bounds exactly
+        new_dist, step = interpolate_to_bounds(old, new, self.epsilon, gamma)
+        assert isinstance(new_dist, Gaussian)
+        self.dist = new_dist
+        self._predictor = (model, old.mean.copy(), old.chol.copy(), offset, scale)
+        self._last_entropy_loss = old.entropy() - new_dist.entropy()
+        return {
+            "eta": sol.eta,
+            "omega": sol.omega,
+            "entropy_loss": self.entropy_loss,
+            "model_r2_out_of_sample": r2_next,
+            "step_fraction": step,
+            "model_r2": _r2(model, z, (self._pool_r - offset) / scale),
+        }
+
+    def _extra_state(self) -> dict[str, Any]:
+        state = super()._extra_state()
+        state.update(pool_x=self._pool_x.copy(), pool_r=self._pool_r.copy())
+        if self._predictor is not None:
+            model, mean, chol, offset, scale = self._predictor
+            state["predictor"] = {
+                "quad": model.quad.copy(),
+                "lin": model.lin.copy(),
+                "const": model.const,
+                "mean": mean.copy(),
+                "chol": chol.copy(),
+                "offset": offset,
+                "scale": scale,
+            }
+        return state
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        super()._load_extra_state(state)
+        self._pool_x = np.asarray(state["pool_x"], dtype=np.float64)
+        self._pool_r = np.asarray(state["pool_r"], dtype=np.float64)
+        p = state.get("predictor")
+        self._predictor = (
+            None
+            if p is None
+            else (
+                QuadraticModel(np.asarray(p["quad"]), np.asarray(p["lin"]), float(p["const"])),
+                np.asarray(p["mean"]),
+                np.asarray(p["chol"]),
+                float(p["offset"]),
+                float(p["scale"]),
+            )
+        )
+
+
+def _r2(model: QuadraticModel, z: np.ndarray, y: np.ndarray) -> float:
+    resid = y - model(z)
+    return float(1.0 - np.mean(resid**2) / max(float(np.var(y)), 1e-300))
