@@ -17,6 +17,7 @@ import numpy as np
 
 from sb3_policysearch.search.base import SearchOptimizer, default_population_size
 from sb3_policysearch.search.cem import CEMOptimizer
+from sb3_policysearch.search.contextual import ContextualREPSOptimizer, ContextualSearchOptimizer
 from sb3_policysearch.search.gaussian import (
     ContextualGaussian,
     DiagGaussian,
@@ -32,6 +33,8 @@ __all__ = [
     "REGISTRY",
     "CEMOptimizer",
     "ContextualGaussian",
+    "ContextualREPSOptimizer",
+    "ContextualSearchOptimizer",
     "DiagGaussian",
     "Gaussian",
     "MOREOptimizer",
@@ -45,13 +48,13 @@ __all__ = [
     "register",
 ]
 
-REGISTRY: dict[str, type[SearchOptimizer]] = {}
+REGISTRY: dict[str, type[SearchOptimizer] | type[ContextualSearchOptimizer]] = {}
 
 
-def register(cls: type[SearchOptimizer]) -> type[SearchOptimizer]:
+def register(cls: type[SearchOptimizer] | type[ContextualSearchOptimizer]) -> Any:
     """Add an optimizer class to the registry under ``cls.name``.
 
-    :param cls: a :class:`SearchOptimizer` subclass with a non-empty ``name``.
+    :param cls: a :class:`SearchOptimizer` (or contextual optimizer) subclass with a non-empty ``name``.
     :return: the class, unchanged (usable as a decorator).
     """
     if not cls.name:
@@ -60,7 +63,7 @@ def register(cls: type[SearchOptimizer]) -> type[SearchOptimizer]:
     return cls
 
 
-for _cls in (CEMOptimizer, PGPEOptimizer, REPSOptimizer, RWROptimizer, MOREOptimizer):
+for _cls in (CEMOptimizer, PGPEOptimizer, REPSOptimizer, RWROptimizer, MOREOptimizer, ContextualREPSOptimizer):
     register(_cls)
 
 
@@ -72,8 +75,8 @@ def make(
     sigma: float = 1.0,
     seed: int | None = None,
     **hyperparams: Any,
-) -> SearchOptimizer:
-    """Create a registered optimizer by name.
+) -> Any:
+    """Create a registered optimizer by name (contextual ones also need ``context_dim=``).
 
     :param name: registry name (``"cem"``, ``"pgpe"``, ...), case-insensitive.
     :param dim: search dimension.
@@ -81,7 +84,7 @@ def make(
     :param sigma: initial standard deviation.
     :param seed: random seed.
     :param hyperparams: optimizer-specific hyperparameters.
-    :return: the optimizer.
+    :return: the optimizer (a :class:`SearchOptimizer` or a :class:`ContextualSearchOptimizer`).
     """
     key = name.lower()
     if key not in REGISTRY:

@@ -1,0 +1,152 @@
+"""Black-box benchmark of the search layer against pycma's CMA-ES.
+
+Median number of evaluations to reach ``f <= 1e-8`` (best sample so far; budget 1e5) on sphere, ellipsoid
+(condition 1e6) and Rosenbrock in 10 and 20 dimensions, 5 seeds, the same start and sigma for every method.
+Writes ``results/blackbox.md``, ``results/blackbox.png`` and ``results/blackbox.json``::
+
+    python benchmarks/blackbox.py            # about 10 minutes on 2 cores
+    python benchmarks/blackbox.py --quick    # 10-d only, 2 seeds
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+RESULTS = Path(__file__).parent / "results"
+TARGET, BUDGET, SIGMA0 = 1e-8, 100_000, 0.5
+ALGOS = ["more", "reps", "cem", "pgpe", "pycma"]
+
+
+def sphere(x: np.ndarray) -> np.ndarray:
+    return np.sum(x**2, axis=1)
+
+
+def ellipsoid(x: np.ndarray) -> np.ndarray:
+    d = x.shape[1]
+    return np.sum(10.0 ** (6.0 * np.arange(d) / (d - 1)) * x**2, axis=1)
+
+
+def rosenbrock(x: np.ndarray) -> np.ndarray:
+    return np.sum(100.0 * (x[:, 1:] - x[:, :-1] ** 2) ** 2 + (1.0 - x[:, :-1]) ** 2, axis=1)
+
+
+FUNCTIONS = {"sphere": sphere, "ellipsoid": ellipsoid, "rosenbrock": rosenbrock}
+
+
+def start_point(fname: str, d: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(1000 + seed)
+    return rng.uniform(-1, 1, d)
+
+
+def run(job: tuple[str, str, int, int]) -> dict[str, Any]:
+    algo, fname, d, seed = job
+    f = FUNCTIONS[fname]
+    x0 = start_point(fname, d, seed)
+    evals, best = 0, np.inf
+    if algo == "pycma":
+        import cma
+
+        es = cma.CMAEvolutionStrategy(x0, SIGMA0, {"seed": seed + 1, "verbose": -9, "maxfevals": BUDGET})
+        while evals < BUDGET and best > TARGET:
+            xs = es.ask()
+            values = f(np.asarray(xs))
+            evals += len(xs)
+            best = min(best, float(values.min()))
+            es.tell(xs, values.tolist())
+            if es.stop() and best > TARGET:
+                break
+    else:
+        from sb3_policysearch import search
+
+        opt = search.make(algo, d, mean=x0, sigma=SIGMA0, seed=seed)
+        while evals < BUDGET and best > TARGET:
+            xs = opt.ask()
+            values = f(xs)
+            evals += len(xs)
+            best = min(best, float(values.min()))
+            opt.tell(xs, -values)  # our optimizers maximise
+    return {"algo": algo, "f": fname, "d": d, "seed": seed, "evals": evals if best <= TARGET else None, "best": best}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    dims = [10] if args.quick else [10, 20]
+    seeds = 2 if args.quick else 5
+    jobs = [(a, fn, d, s) for d in dims for fn in FUNCTIONS for a in ALGOS for s in range(seeds)]
+    with get_context("spawn").Pool(args.workers) as pool:
+        runs = pool.map(run, jobs, chunksize=1)
+    stem = "blackbox_quick" if args.quick else "blackbox"
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(runs, indent=1))
+
+    def median(a: str, fn: str, d: int) -> float:
+        ev = [
+            r["evals"] if r["evals"] is not None else np.inf for r in runs if (r["algo"], r["f"], r["d"]) == (a, fn, d)
+        ]
+        return float(np.median(ev))
+
+    lines = [
+        "# Black-box benchmark: evaluations to f <= 1e-8",
+        "",
+        f"`python benchmarks/blackbox.py{' --quick' if args.quick else ''}`: median over {seeds} seeds of the "
+        f"evaluations until the best sample reaches 1e-8 (budget {BUDGET:,}; 'n/r' = not reached by the median "
+        f"run). Same start (uniform in [-1, 1]^d per seed) and sigma {SIGMA0} for every method; ours with default "
+        "hyperparameters; pycma 4.x defaults. Ratio = ours / pycma (MORE target: <= 0.5).",
+        "",
+        "| function | d | " + " | ".join(ALGOS) + " | MORE / pycma | REPS / pycma |",
+        "| --- | --- | " + " | ".join("---" for _ in ALGOS) + " | --- | --- |",
+    ]
+    for d in dims:
+        for fn in FUNCTIONS:
+            med = {a: median(a, fn, d) for a in ALGOS}
+            cells = [f"{med[a]:,.0f}" if np.isfinite(med[a]) else "n/r" for a in ALGOS]
+            ratios = [
+                f"{med[a] / med['pycma']:.2f}" if np.isfinite(med[a]) and np.isfinite(med["pycma"]) else "n/r"
+                for a in ("more", "reps")
+            ]
+            lines.append(f"| {fn} | {d} | " + " | ".join(cells) + " | " + " | ".join(ratios) + " |")
+    lines += ["", f"![evaluations]({stem}.png)", ""]
+    text = "\n".join(lines)
+    (RESULTS / f"{stem}.md").write_text(text)
+    print(text)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [(fn, d) for d in dims for fn in FUNCTIONS]
+    fig, ax = plt.subplots(figsize=(10, 4))
+    width = 0.8 / len(ALGOS)
+    for i, a in enumerate(ALGOS):
+        vals = [median(a, fn, d) for fn, d in groups]
+        ax.bar(
+            np.arange(len(groups)) + i * width,
+            [v if np.isfinite(v) else BUDGET for v in vals],
+            width,
+            label=a,
+            hatch=None,
+        )
+    ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, [f"{fn}\nd={d}" for fn, d in groups])
+    ax.set_yscale("log")
+    ax.axhline(BUDGET, color="k", lw=0.5, ls="--")
+    ax.set_ylabel("median evaluations to 1e-8 (budget = not reached)")
+    ax.legend(ncol=len(ALGOS))
+    fig.tight_layout()
+    fig.savefig(RESULTS / f"{stem}.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()
