@@ -57,6 +57,7 @@ FORWARD_CASES = [
     ),
     ("MultiInputPolicy", fetch_env, {"net_arch": [16]}, True),
     ("LinearPolicy", fetch_env, {}, True),
+    ("GoalErrorPolicy", fetch_env, {}, True),
     (
         "MlpPolicy",
         lambda n: make_vec_env("InvertedPendulum-v5", n_envs=n, seed=0),
@@ -227,7 +228,7 @@ def test_common_random_numbers():
         _, callback = model._setup_learn(100)
         # six copies of one (mediocre) candidate: equal returns exactly when the reset seeds are shared
         theta = np.array([0.0, 0.0, 0.5, 0.0, 0.0])
-        returns = model._evaluate_population(np.tile(theta, (6, 1)), callback)
+        returns, _ = model._evaluate_population(np.tile(theta, (6, 1)), callback)
         assert (np.ptp(returns) == 0) == crn, returns
 
 
@@ -243,7 +244,7 @@ def test_n_episodes_averages_returns():
         normalize_obs=False,
     )
     _, callback = model._setup_learn(100)
-    returns = model._evaluate_population(np.zeros((4, model.actor.dim)), callback)
+    returns, _ = model._evaluate_population(np.zeros((4, model.actor.dim)), callback)
     assert model.num_timesteps == 4 * 3 * 10
     episodes = np.array([ep["r"] for ep in model.ep_info_buffer])
     assert len(episodes) == 12
@@ -339,3 +340,42 @@ def test_subproc_vec_env_gives_the_same_run_as_dummy_vec_env():
         env.close()
     assert results[0][0] == results[1][0]
     np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
+def test_contextual_reps_draws_candidates_for_each_episode_context(tmp_path):
+    env = fetch_env(4)
+    model = REPS("GoalErrorPolicy", env, seed=0, context="desired_goal", population_size=8, sigma=0.5)
+    assert model.search.context_dim == 3 and not model.normalize_obs
+    drawn = []
+    original_ask = model.search.ask
+
+    def recording_ask(n=None, contexts=None):
+        drawn.append(np.array(contexts))
+        return original_ask(n, contexts=contexts)
+
+    model.search.ask = recording_ask
+    model.learn(400)  # one generation: 8 candidates x 50 steps
+    assert model.n_generations == 1 and len(drawn) == 8
+    contexts = np.concatenate(drawn)
+    assert len({tuple(c) for c in contexts.round(6)}) == 8  # each candidate has its own goal
+    # predict acts with M phi(c) for the goal of the observation it is given
+    obs = env.reset()
+    actions, _ = model.predict(obs)
+    for k in range(4):
+        model.actor.set_vector(model.search.mean_for(obs["desired_goal"][k : k + 1])[0])
+        single = {key: v[k : k + 1] for key, v in obs.items()}
+        np.testing.assert_allclose(actions[k], model.policy.predict(single, deterministic=True)[0][0], atol=1e-5)
+    single_obs = {key: v[0] for key, v in obs.items()}
+    np.testing.assert_allclose(model.predict(single_obs)[0], actions[0], atol=1e-6)
+    model.save(tmp_path / "ctx.zip")
+    loaded = REPS.load(tmp_path / "ctx.zip", env=env)
+    np.testing.assert_allclose(loaded.predict(obs)[0], actions, atol=1e-6)
+
+
+def test_context_errors():
+    with pytest.raises(ValueError, match="not a key of the observation space"):
+        REPS("GoalErrorPolicy", fetch_env(1), context="goal")
+    with pytest.raises(ValueError, match="has no contextual form"):
+        CEM("GoalErrorPolicy", fetch_env(1), context="desired_goal")
+    with pytest.raises(ValueError, match="GoalErrorPolicy needs a Dict observation space"):
+        CEM("GoalErrorPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1))

@@ -44,12 +44,15 @@ class ActorSpec:
     :param forward: ``forward(policy, obs_tensor) -> outputs`` (Box: the action mean, Discrete: the logits).
     :param extractor: the features extractor in front of ``chain`` (for the numpy fast path).
     :param chain: the layers after the extractor, in order (for the numpy fast path).
+    :param numpy_features: a numpy version of a parameter-free feature map in front of ``chain`` (used by the
+        fast path instead of ``extractor``).
     """
 
     modules: list[nn.Module]
     forward: Callable[[Any, Any], th.Tensor]
     extractor: nn.Module | None = None
     chain: list[nn.Module] | None = None
+    numpy_features: Callable[[Any], np.ndarray] | None = None
 
 
 def actor_spec(policy: BasePolicy) -> ActorSpec:
@@ -211,7 +214,9 @@ class BatchedActor:
         for view in self._views:  # reshape of a column slice must stay a view
             assert np.shares_memory(view, self.flat)
         self._layers = self._fast_layers()
-        self._features = _fast_features(params.spec.extractor, self.policy.observation_space)
+        self._features = params.spec.numpy_features or _fast_features(
+            params.spec.extractor, self.policy.observation_space
+        )
         self.uses_fast_path = self._layers is not None and self._features is not None
         if isinstance(self.action_space, spaces.Box):
             self._low = self.action_space.low.astype(np.float32)

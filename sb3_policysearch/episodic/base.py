@@ -12,9 +12,11 @@ The lecture's trajectory-based loop, as an SB3 algorithm:
 
 from __future__ import annotations
 
+import inspect
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -30,7 +32,7 @@ from stable_baselines3.common.policies import (
     MultiInputActorCriticPolicy,
 )
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.utils import is_vectorized_observation, safe_mean
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
@@ -38,6 +40,7 @@ from sb3_policysearch import search
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
 
 __all__ = ["EpisodicAlgorithm"]
@@ -98,6 +101,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param init_policy: an SB3 policy or algorithm (e.g. a trained PPO) whose policy class, architecture and
         weights are copied; the search starts at its actor parameters.
     :param search_kwargs: hyperparameters of the search optimizer.
+    :param context: makes the search contextual, ``pi(theta | c) = N(M phi(c), Sigma)``: the key of a Dict
+        observation (e.g. ``"desired_goal"``) or a function from a batch of observations to contexts ``(n, k)``.
+        The context is read from each episode's first observation, and the candidate is drawn for it; each
+        candidate gets its own reset seed (common random numbers would give every candidate the same context).
+        ``predict`` acts with ``M phi(c)`` for the context of the observation it is given.
     :param n_envs: number of env copies when ``env`` is an env id.
     :param policy_kwargs: keyword arguments of the policy.
     :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``.
@@ -109,8 +117,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
     """
 
     optimizer_name: ClassVar[str] = ""
+    #: registry name of the contextual optimizer used with ``context=...`` ("" when there is none)
+    contextual_optimizer_name: ClassVar[str] = ""
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "LinearPolicy": LinearPolicy,
+        "GoalErrorPolicy": GoalErrorPolicy,
         "MlpPolicy": ActorCriticPolicy,
         "CnnPolicy": ActorCriticCnnPolicy,
         "MultiInputPolicy": MultiInputActorCriticPolicy,
@@ -128,6 +139,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         normalize_obs: bool | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         search_kwargs: dict[str, Any] | None = None,
+        context: str | Callable[[Any], np.ndarray] | None = None,
         n_envs: int = 8,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -172,13 +184,19 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.population_size = population_size
         self.n_episodes = int(n_episodes)
         self.common_random_numbers = bool(common_random_numbers)
-        self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
+        if normalize_obs is None:  # off for copied weights and for policies that need raw observations
+            normalize_obs = init_policy is None and not getattr(self.policy_class, "raw_observations", False)
+        self.normalize_obs = bool(normalize_obs)
         self.search_kwargs = dict(search_kwargs or {})
+        self.context = context
+        if context is not None and not self.contextual_optimizer_name:
+            raise ValueError(f"{type(self).__name__} has no contextual form: use REPS for context=...")
         self.n_generations = 0
         self.obs_normalizer: ObsNormalizer | None = None
         self._episode_rng: np.random.Generator | None = None
         self._search_state: dict[str, Any] | None = None
-        self.search: search.SearchOptimizer
+        self.search: Any  # a SearchOptimizer, or a ContextualSearchOptimizer with context=...
+        self._predict_actors: dict[int, BatchedActor] = {}
         self.actor: ActorParameters
         self.batched: BatchedActor | None = None
         if self.env is not None:
@@ -218,14 +236,20 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._init_policy_state = None
         self.actor = ActorParameters(self.policy)
         seeds = np.random.SeedSequence(self.seed).spawn(2)
+        name, kwargs = self.optimizer_name, dict(self.search_kwargs)
+        if self.context is not None:
+            name = self.contextual_optimizer_name
+            accepted = inspect.signature(search.REGISTRY[name].__init__).parameters
+            kwargs = {k: v for k, v in kwargs.items() if k in accepted}
+            kwargs["context_dim"] = self._context_dim()
         self.search = search.make(
-            self.optimizer_name,
+            name,
             self.actor.dim,
             mean=self.actor.get_vector(),
             sigma=self.sigma,
             seed=int(seeds[0].generate_state(1)[0]),
             population_size=self.population_size,
-            **self.search_kwargs,
+            **kwargs,
         )
         if self._search_state is not None:  # restored by load()
             self.search.load_state_dict(self._search_state)
@@ -236,8 +260,45 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self.normalize_obs and self.obs_normalizer is None:
             self.obs_normalizer = ObsNormalizer(self.observation_space)
         self.batched = None
+        self._predict_actors = {}
         if self.env is not None:
             self._make_batched()
+
+    # ------------------------------------------------------------------ contexts
+    def contexts_of(self, observation: Any) -> np.ndarray:
+        """The contexts of a batch of (raw) observations.
+
+        :param observation: a batch of observations (array or dict of arrays).
+        :return: contexts ``(n, k)``.
+        """
+        if isinstance(self.context, str):
+            if not isinstance(observation, dict) or self.context not in observation:
+                raise ValueError(
+                    f"context={self.context!r} names no entry of the observations: use a key of the Dict "
+                    "observation space or a function"
+                )
+            value = np.asarray(observation[self.context], dtype=np.float64)
+            return value.reshape(value.shape[0], -1)
+        assert self.context is not None
+        contexts = np.asarray(self.context(observation), dtype=np.float64)
+        return contexts.reshape(contexts.shape[0], -1)
+
+    def _context_dim(self) -> int:
+        space = self.observation_space
+        if isinstance(self.context, str):
+            if not isinstance(space, spaces.Dict) or self.context not in space.spaces:
+                raise ValueError(
+                    f"context={self.context!r} is not a key of the observation space {space}: "
+                    "use one of its Dict keys or a function of the observations"
+                )
+            return int(np.prod(space.spaces[self.context].shape or (1,)))
+        sample = space.sample()
+        batch = (
+            {k: np.asarray(v)[None] for k, v in sample.items()}
+            if isinstance(sample, dict)
+            else np.asarray(sample)[None]
+        )
+        return int(self.contexts_of(batch).shape[1])
 
     def _make_batched(self) -> None:
         assert self.env is not None
@@ -308,9 +369,28 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :param deterministic: ignored: episodic policies act deterministically.
         :return: the action(s) and ``None``.
         """
+        if self.context is not None:
+            return self._predict_contextual(observation), None
         if self.obs_normalizer is not None:
             observation = self.obs_normalizer.normalize(observation)
         return self.policy.predict(observation, state, episode_start, deterministic=True)
+
+    def _predict_contextual(self, observation: Any) -> np.ndarray:
+        vectorized = is_vectorized_observation(observation, self.observation_space)
+        if not vectorized:
+            observation = (
+                {k: np.asarray(v)[None] for k, v in observation.items()}
+                if isinstance(observation, dict)
+                else np.asarray(observation)[None]
+            )
+        n = len(next(iter(observation.values()))) if isinstance(observation, dict) else len(observation)
+        actor = self._predict_actors.get(n)
+        if actor is None:
+            actor = self._predict_actors[n] = BatchedActor(self.actor, n)
+        actor.set_all(self.search.mean_for(self.contexts_of(observation)))
+        policy_obs = observation if self.obs_normalizer is None else self.obs_normalizer.normalize(observation)
+        actions = actor.act(policy_obs)
+        return actions if vectorized else actions[0]
 
     # ------------------------------------------------------------------ training
     def learn(
@@ -352,14 +432,21 @@ class EpisodicAlgorithm(BaseAlgorithm):
 
     def _train_generation(self, callback: BaseCallback) -> bool:
         """One explore -> evaluate -> update step. Returns False when a callback stopped training."""
-        thetas = self.search.ask()
+        contextual = self.context is not None
+        n = self.search.population_size
+        thetas = np.zeros((n, self.actor.dim)) if contextual else self.search.ask()
+        contexts: np.ndarray | None = None
         callback.on_rollout_start()
-        returns = self._evaluate_population(thetas, callback)
-        if returns is None:
+        result = self._evaluate_population(thetas, callback, draw_for_context=contextual)
+        if result is None:
             return False
+        returns, contexts = result
         callback.on_rollout_end()
-        stats = self.search.tell(thetas, returns)
-        self.actor.set_vector(self.search.mean)
+        stats = self.search.tell(thetas, returns, contexts)
+        # the policy holds the mean (at the generation's average context, when contextual)
+        self.actor.set_vector(
+            self.search.mean_for(contexts.mean(axis=0, keepdims=True))[0] if contexts is not None else self.search.mean
+        )
         if self.obs_normalizer is not None:
             self.obs_normalizer.commit()
         self.n_generations += 1
@@ -372,18 +459,27 @@ class EpisodicAlgorithm(BaseAlgorithm):
         obs, _info = self.env.env_method("reset", seed=seed, indices=[slot])[0]
         return obs
 
-    def _evaluate_population(self, thetas: np.ndarray, callback: BaseCallback) -> np.ndarray | None:
-        """Play ``n_episodes`` episodes per candidate; return each candidate's mean episode return.
+    def _evaluate_population(
+        self, thetas: np.ndarray, callback: BaseCallback, draw_for_context: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """Play ``n_episodes`` episodes per candidate; return each candidate's mean episode return (and, when
+        contextual, its context).
 
         Jobs (candidate, episode) are handed out to env slots as a queue: a slot whose episode ends starts the
         next job, reset with that job's seed (the same seed for every candidate's ``e``-th episode under common
-        random numbers). Returns None when a callback stopped training.
+        random numbers). With ``draw_for_context``, each candidate has its own seed, and ``thetas[i]`` is drawn
+        (in place) from the contextual search distribution for the context of its first episode. Returns None
+        when a callback stopped training.
         """
         env, batched, rng = self.env, self.batched, self._episode_rng
         assert env is not None and batched is not None and rng is not None
         n_cand, n_slots = thetas.shape[0], env.num_envs
         n_jobs = n_cand * self.n_episodes
-        if self.common_random_numbers:
+        contexts = np.zeros((n_cand, self.search.context_dim)) if draw_for_context else None
+        drawn = np.zeros(n_cand, dtype=bool)
+        if draw_for_context:  # one seed (one context) per candidate, shared by its episodes
+            job_seeds = np.tile(rng.integers(0, 2**31 - 1, size=n_cand), self.n_episodes)
+        elif self.common_random_numbers:
             episode_seeds = rng.integers(0, 2**31 - 1, size=self.n_episodes)
             job_seeds = np.repeat(episode_seeds, n_cand)  # job j plays episode j // n_cand
         else:
@@ -408,7 +504,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
                     obs[k][slot] = first[k]
             else:
                 obs[slot] = first
-            batched.set_slot(slot, thetas[job_cand[job]])
+            cand = job_cand[job]
+            if contexts is not None and not drawn[cand]:
+                single = {k: np.asarray(v)[None] for k, v in first.items()} if isinstance(first, dict) else first[None]
+                contexts[cand] = self.contexts_of(single)[0]
+                thetas[cand] = self.search.ask(contexts=contexts[cand : cand + 1])[0]
+                drawn[cand] = True
+            batched.set_slot(slot, thetas[cand])
             slot_job[slot] = job
             ep_start[slot] = n_steps
 
@@ -453,7 +555,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                     slot_job[slot] = -1
                     n_active -= 1
         self._last_obs = obs
-        return job_returns.reshape(self.n_episodes, n_cand).mean(axis=0)
+        return job_returns.reshape(self.n_episodes, n_cand).mean(axis=0), contexts
 
     def _dump_logs(self) -> None:
         elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)

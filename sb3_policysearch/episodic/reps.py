@@ -26,10 +26,13 @@ class REPS(EpisodicAlgorithm):
     :param entropy_loss: bound on the entropy loss per update (None: none).
     :param n_reuse: earlier generations whose samples are reused with importance weights.
     :param diagonal: diagonal instead of full covariance.
-    :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
+    :param kwargs: ``context="desired_goal"`` (or a function of the observations) makes it contextual REPS
+        (:class:`~sb3_policysearch.search.ContextualREPSOptimizer`; ``n_reuse`` and ``diagonal`` do not apply);
+        further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
     optimizer_name = "reps"
+    contextual_optimizer_name = "contextual_reps"
 
     def __init__(
         self,
