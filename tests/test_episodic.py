@@ -345,7 +345,8 @@ def test_subproc_vec_env_gives_the_same_run_as_dummy_vec_env():
 def test_contextual_reps_draws_candidates_for_each_episode_context(tmp_path):
     env = fetch_env(4)
     model = REPS("GoalErrorPolicy", env, seed=0, context="desired_goal", population_size=8, sigma=0.5)
-    assert model.search.context_dim == 3 and not model.normalize_obs
+    assert model.search.context_dim == 3 and model.normalize_obs
+    assert model.obs_normalizer.moments["achieved_goal"] is model.obs_normalizer.moments["desired_goal"]
     drawn = []
     original_ask = model.search.ask
 
@@ -363,7 +364,7 @@ def test_contextual_reps_draws_candidates_for_each_episode_context(tmp_path):
     actions, _ = model.predict(obs)
     for k in range(4):
         model.actor.set_vector(model.search.mean_for(obs["desired_goal"][k : k + 1])[0])
-        single = {key: v[k : k + 1] for key, v in obs.items()}
+        single = model.obs_normalizer.normalize({key: v[k : k + 1] for key, v in obs.items()})
         np.testing.assert_allclose(actions[k], model.policy.predict(single, deterministic=True)[0][0], atol=1e-5)
     single_obs = {key: v[0] for key, v in obs.items()}
     np.testing.assert_allclose(model.predict(single_obs)[0], actions[0], atol=1e-6)

@@ -71,9 +71,18 @@ class ObsNormalizer:
     :param observation_space: the observation space.
     :param clip: clip normalised observations to ``[-clip, clip]``.
     :param epsilon: added to the variance.
+    :param shared: groups of Dict keys of one shape that share their statistics, so that differences between
+        them keep their meaning (``("achieved_goal", "desired_goal")``: the normalised goal error is the raw
+        error divided by the goals' std).
     """
 
-    def __init__(self, observation_space: spaces.Space, clip: float = 10.0, epsilon: float = 1e-8):
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        clip: float = 10.0,
+        epsilon: float = 1e-8,
+        shared: tuple[tuple[str, ...], ...] = (),
+    ):
         shapes: dict[str | None, tuple[int, ...]]
         if isinstance(observation_space, spaces.Box):
             self.keys: list[str | None] = [None]
@@ -84,6 +93,12 @@ class ObsNormalizer:
         else:
             raise ValueError(f"normalize_obs needs a Box or Dict observation space, got {observation_space}")
         self.moments = {k: _Moments(tuple(shapes[k])) for k in self.keys}
+        for group in shared:
+            missing = [k for k in group if k not in self.moments]
+            if missing or len({shapes[k] for k in group}) != 1:
+                raise ValueError(f"shared normalisation keys {group} must be Box entries of one shape")
+            for k in group[1:]:
+                self.moments[k] = self.moments[group[0]]
         self.clip = float(clip)
         self.epsilon = float(epsilon)
         self._refresh()
@@ -123,7 +138,7 @@ class ObsNormalizer:
 
     def commit(self) -> None:
         """Merge the pending observations into the statistics."""
-        for m in self.moments.values():
+        for m in {id(m): m for m in self.moments.values()}.values():
             m.commit()
         self._refresh()
 

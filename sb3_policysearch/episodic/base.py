@@ -184,9 +184,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.population_size = population_size
         self.n_episodes = int(n_episodes)
         self.common_random_numbers = bool(common_random_numbers)
-        if normalize_obs is None:  # off for copied weights and for policies that need raw observations
-            normalize_obs = init_policy is None and not getattr(self.policy_class, "raw_observations", False)
-        self.normalize_obs = bool(normalize_obs)
+        self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
         self.search_kwargs = dict(search_kwargs or {})
         self.context = context
         if context is not None and not self.contextual_optimizer_name:
@@ -258,7 +256,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self._episode_rng is None:
             self._episode_rng = np.random.default_rng(seeds[1])
         if self.normalize_obs and self.obs_normalizer is None:
-            self.obs_normalizer = ObsNormalizer(self.observation_space)
+            shared = getattr(self.policy, "shared_normalization", ())
+            self.obs_normalizer = ObsNormalizer(self.observation_space, shared=shared)
         self.batched = None
         self._predict_actors = {}
         if self.env is not None:

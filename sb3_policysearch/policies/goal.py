@@ -18,8 +18,9 @@ class GoalErrorPolicy(BasePolicy):
     """``a = clip(K (desired_goal - achieved_goal) + b)``: the lecture's "encode prior knowledge" as a compact
     parametrisation for goal-conditioned tasks (Gymnasium-Robotics Fetch and the like: Dict observations with
     ``achieved_goal`` and ``desired_goal``). For FetchReach, ``K`` is 4x3 and ``b`` 4: 16 parameters instead of
-    the 68 of a linear policy on the full observation. Observations are used raw (the goal error has a meaning
-    that separate per-key normalisation would destroy), so ``normalize_obs`` defaults to off with it.
+    the 68 of a linear policy on the full observation. With ``normalize_obs`` the two goals share their
+    statistics, so the policy sees the goal error in units of the goals' spread (and ``K ~ 1`` is a good
+    gain whatever the workspace's scale).
 
     :param observation_space: a Dict space with ``achieved_goal`` and ``desired_goal`` of one shape.
     :param action_space: a Box action space.
@@ -27,7 +28,8 @@ class GoalErrorPolicy(BasePolicy):
     :param zero_init: start with ``K = 0, b = 0``.
     """
 
-    raw_observations = True
+    #: Dict keys that the observation normaliser must scale together
+    shared_normalization: tuple[tuple[str, ...], ...] = (("achieved_goal", "desired_goal"),)
 
     def __init__(
         self,
