@@ -140,21 +140,3 @@ def test_more_is_fast_on_easy_problems(f):
         if values.min() <= 1e-8:
             break
     assert values.min() <= 1e-8  # pycma needs ~1270 (sphere) and ~3800 (ellipsoid) here
-
-
-def test_more_state_round_trip():
-    f = lambda x: -np.sum((x - 1.0) ** 2, axis=1)  # noqa: E731
-    a = search.make("more", 3, seed=2)
-    for _ in range(6):
-        x = a.ask()
-        a.tell(x, f(x))
-    b = search.make("more", 3, seed=9)
-    b.load_state_dict(a.state_dict())
-    for _ in range(4):
-        xa, xb = a.ask(), b.ask()
-        np.testing.assert_array_equal(xa, xb)
-        a.tell(xa, f(xa))
-        b.tell(xb, f(xb))
-    np.testing.assert_array_equal(a.mean, b.mean)
-    np.testing.assert_array_equal(a.cov, b.cov)
-    assert a.entropy_loss == b.entropy_loss

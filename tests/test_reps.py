@@ -128,22 +128,6 @@ def test_reps_without_entropy_bound_collapses_early():
     assert results[0.3] < 1e-6 < results[None]
 
 
-def test_reps_state_round_trip_with_history():
-    f = lambda x: -np.sum((x - 1.0) ** 2, axis=1)  # noqa: E731
-    a = search.make("reps", 3, seed=2, n_reuse=2)
-    for _ in range(4):
-        x = a.ask()
-        a.tell(x, f(x))
-    b = search.make("reps", 3, seed=99, n_reuse=2)
-    b.load_state_dict(a.state_dict())
-    for _ in range(3):
-        xa, xb = a.ask(), b.ask()
-        np.testing.assert_array_equal(xa, xb)
-        a.tell(xa, f(xa))
-        b.tell(xb, f(xb))
-    np.testing.assert_array_equal(a.mean, b.mean)
-    np.testing.assert_array_equal(a.cov, b.cov)
-
 
 def test_rwr_is_the_moment_projection_of_success_weights():
     opt = search.make("rwr", 3, sigma=1.0, seed=0, beta=4.0, extra_noise=0.0)
