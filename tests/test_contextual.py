@@ -83,3 +83,17 @@ def test_contextual_state_round_trip_and_errors():
         a.ask()
     with pytest.raises(ValueError, match="contexts must be finite with shape"):
         a.tell(th, f(th, c), c[:3])
+
+
+def test_quadratic_value_baseline_also_solves_the_contextual_quadratic():
+    d, k = 2, 1
+    rng, f = contextual_quadratic(3, d, k)
+    opt = search.make("contextual_reps", d, context_dim=k, seed=0, value_features="quadratic")
+    for _ in range(400):
+        c = rng.uniform(-1, 1, (opt.population_size, k))
+        th = opt.ask(contexts=c)
+        opt.tell(th, f(th, c), c)
+    test_c = rng.uniform(-1, 1, (500, k))
+    assert np.mean(f(opt.mean_for(test_c), test_c)) > -1e-3
+    with pytest.raises(ValueError, match="value_features"):
+        search.make("contextual_reps", d, context_dim=k, value_features="cubic")

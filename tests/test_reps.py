@@ -128,7 +128,6 @@ def test_reps_without_entropy_bound_collapses_early():
     assert results[0.3] < 1e-6 < results[None]
 
 
-
 def test_rwr_is_the_moment_projection_of_success_weights():
     opt = search.make("rwr", 3, sigma=1.0, seed=0, beta=4.0, extra_noise=0.0)
     x = opt.ask()

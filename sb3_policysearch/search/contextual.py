@@ -12,6 +12,7 @@ import scipy.optimize
 
 from sb3_policysearch.search.gaussian import ContextualGaussian, default_context_features
 from sb3_policysearch.search.linalg import cholesky
+from sb3_policysearch.search.surrogate import quadratic_features
 from sb3_policysearch.search.utils import check_returns, check_thetas
 
 __all__ = ["ContextualREPSOptimizer", "ContextualSearchOptimizer", "contextual_reps_dual"]
@@ -204,10 +205,14 @@ class ContextualREPSOptimizer(ContextualSearchOptimizer):
     :param epsilon: expected-KL bound.
     :param entropy_loss: entropy-loss bound per update (None: none).
     :param ridge: ridge penalty of the weighted regression of ``M``.
+    :param value_features: features of the context value baseline ``V(c)``: ``"linear"`` (``phi(c)``, as Kupcsik
+        et al.; default) or ``"quadratic"`` (``[1, c, c_i c_j]``, for returns that depend on squared distances to
+        a goal; more baseline parameters to fit from one generation). The baseline removes what the context
+        alone explains, so that candidates are weighted by what their parameters add.
     """
 
     name = "contextual_reps"
-    state_attributes: ClassVar[tuple[str, ...]] = ("epsilon", "entropy_loss", "ridge", "_dual")
+    state_attributes: ClassVar[tuple[str, ...]] = ("epsilon", "entropy_loss", "ridge", "value_features", "_dual")
 
     def __init__(
         self,
@@ -222,13 +227,17 @@ class ContextualREPSOptimizer(ContextualSearchOptimizer):
         epsilon: float = 0.5,
         entropy_loss: float | None = 0.1,
         ridge: float = 1e-6,
+        value_features: str = "linear",
     ):
         super().__init__(
             dim, context_dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, features=features
         )
         if epsilon <= 0:
             raise ValueError("epsilon must be > 0")
+        if value_features not in ("linear", "quadratic"):
+            raise ValueError(f"value_features must be 'linear' or 'quadratic', got {value_features!r}")
         self.epsilon, self.entropy_loss, self.ridge = float(epsilon), entropy_loss, float(ridge)
+        self.value_features = value_features
         self._dual: np.ndarray | None = None
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray, contexts: np.ndarray) -> dict[str, float]:
@@ -237,22 +246,23 @@ class ContextualREPSOptimizer(ContextualSearchOptimizer):
         if scale <= 1e-12 * max(1.0, float(np.max(np.abs(returns)))):
             return {}
         r = (returns - np.mean(returns)) / scale
-        x0 = (
-            self._dual
-            if self._dual is not None and self._dual.shape[0] == phi.shape[1] + 1
-            else np.zeros(phi.shape[1] + 1)
-        )
+        phi_v = phi if self.value_features == "linear" else quadratic_features(contexts)
+        # standardise the baseline features (the constant stays), so that the dual is well conditioned
+        sd_v = phi_v[:, 1:].std(axis=0) + 1e-12
+        phi_v = np.concatenate([phi_v[:, :1], (phi_v[:, 1:] - phi_v[:, 1:].mean(axis=0)) / sd_v], axis=1)
+        n_v = phi_v.shape[1]
+        x0 = self._dual if self._dual is not None and self._dual.shape[0] == n_v + 1 else np.zeros(n_v + 1)
         res = scipy.optimize.minimize(
             contextual_reps_dual,
             x0,
-            args=(r, phi, self.epsilon),
+            args=(r, phi_v, self.epsilon),
             jac=True,
             method="L-BFGS-B",
-            bounds=[(np.log(1e-6), np.log(1e6))] + [(None, None)] * phi.shape[1],
+            bounds=[(np.log(1e-6), np.log(1e6))] + [(None, None)] * n_v,
         )
         self._dual = res.x.copy()
         eta, v = float(np.exp(res.x[0])), res.x[1:]
-        adv = r - phi @ v
+        adv = r - phi_v @ v
         p = np.exp((adv - adv.max()) / eta)
         p /= p.sum()
         # weighted ML: M = (Phi' P Phi + ridge I)^-1 Phi' P Theta, Sigma = weighted residual covariance
