@@ -50,9 +50,9 @@ def make_model(algo: str, env_id: str, seed: int):
         from sb3_contrib import ARS
 
         return ARS("LinearPolicy", env, seed=seed, **ars_kwargs(env_id))
-    from sb3_policysearch import CEM, PGPE
+    import sb3_policysearch
 
-    return {"CEM": CEM, "PGPE": PGPE}[algo]("LinearPolicy", env, seed=seed)
+    return getattr(sb3_policysearch, algo)("LinearPolicy", env, seed=seed)
 
 
 class Curve(BaseCallback):
@@ -249,20 +249,23 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--throughput-only", action="store_true", help="reuse the learning runs of the last json")
+    parser.add_argument("--algos", default="CEM,PGPE,ARS", help="comma-separated; ours by class name, and ARS")
+    parser.add_argument("--no-throughput", action="store_true")
+    parser.add_argument("--stem", default=None, help="output file stem (default episodic_control[_quick])")
     args = parser.parse_args()
-    algos = ["CEM", "PGPE", "ARS"]
+    algos = args.algos.split(",")
     seeds = 1 if args.quick else args.seeds
     scale = 0.05 if args.quick else 1.0
     jobs = [(a, e, s, int(cfg["budget"] * scale)) for e, cfg in ENVS.items() for a in algos for s in range(seeds)]
     jobs.sort(key=lambda j: -j[3])  # long jobs first
-    stem = "episodic_control_quick" if args.quick else "episodic_control"
+    stem = args.stem or ("episodic_control_quick" if args.quick else "episodic_control")
     if args.throughput_only:
         runs = json.loads((RESULTS / f"{stem}.json").read_text())["runs"]
     else:
         with get_context("spawn").Pool(args.workers) as pool:
             runs = pool.map(run_one, jobs, chunksize=1)
     tput = []
-    for env_id in ENVS:
+    for env_id in [] if args.no_throughput else ENVS:
         for algo in ("CEM", "PGPE"):
             for n_envs in (8, 16):
                 res = throughput(env_id, algo, n_envs, steps=int(100_000 * max(scale, 0.1)), repeats=5)

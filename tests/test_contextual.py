@@ -81,6 +81,8 @@ def test_contextual_state_round_trip_and_errors():
     np.testing.assert_array_equal(a.ask(contexts=c), b.ask(contexts=c))
     with pytest.raises(ValueError, match="is contextual: pass contexts"):
         a.ask()
+    a.set_mean(np.array([1.0, -2.0]))
+    np.testing.assert_allclose(a.mean_for(np.array([[0.3], [-5.0]])), [[1.0, -2.0], [1.0, -2.0]])
     with pytest.raises(ValueError, match="contexts must be finite with shape"):
         a.tell(th, f(th, c), c[:3])
 

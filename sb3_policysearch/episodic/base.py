@@ -346,7 +346,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         return self.actor.get_vector()
 
     def set_actor_vector(self, vector: np.ndarray) -> None:
-        """Write an actor vector into the policy (``predict`` then acts with it) and centre the search there.
+        """Write an actor vector into the policy (``predict`` then acts with it) and centre the search there
+        (when contextual: for every context).
 
         :param vector: vector of length ``self.actor.dim``.
         """

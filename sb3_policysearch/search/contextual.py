@@ -67,6 +67,17 @@ class ContextualSearchOptimizer:
         """The shared covariance."""
         return self.dist.cov
 
+    def set_mean(self, mean: np.ndarray) -> None:
+        """Make the mean ``theta`` for every context: ``M = [mean, 0, ..., 0]`` (covariance unchanged).
+
+        :param mean: ``(d,)``.
+        """
+        arr = np.asarray(mean, dtype=np.float64).reshape(-1)
+        if arr.shape[0] != self.dim or not np.all(np.isfinite(arr)):
+            raise ValueError(f"mean must be a finite vector of length {self.dim}, got shape {arr.shape}")
+        self.dist.gain[:] = 0.0
+        self.dist.gain[:, 0] = arr
+
     def mean_for(self, contexts: np.ndarray) -> np.ndarray:
         """``M phi(c)`` for each context.
 
