@@ -193,6 +193,8 @@ def report(runs: list[dict[str, Any]], tput: list[dict[str, Any]], algos: list[s
                 f"| {fmt(med_target)} (target {cfg['target']:.0f}) | {wall:.1f} | {sps:,.0f} | "
                 f"{fmt(ratio, 2) if algo != 'ARS' else '1.00' if np.isfinite(ars_steps) else 'n/r'} |"
             )
+    if not tput:
+        return "\n".join([*lines, "", "![learning curves](episodic_control.png)", ""])
     lines += [
         "",
         "## Throughput: learn() against random actions on the same VecEnv",

@@ -93,7 +93,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         ``episodic_actor()``).
     :param env: a VecEnv, a Gymnasium env, or an env id (then ``n_envs`` copies in a DummyVecEnv).
     :param sigma: initial standard deviation of the search distribution.
-    :param population_size: candidates per generation (default: the optimizer's).
+    :param population_size: candidates per generation (default: the optimizer's, rounded up to a multiple of the
+        number of env slots, and even).
     :param n_episodes: episodes per candidate; its return is the mean over them.
     :param common_random_numbers: all candidates of a generation play episodes with the same reset seeds.
     :param normalize_obs: ARS-style running observation normalisation (frozen within a generation); default on,
@@ -246,7 +247,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             mean=self.actor.get_vector(),
             sigma=self.sigma,
             seed=int(seeds[0].generate_state(1)[0]),
-            population_size=self.population_size,
+            population_size=self.population_size or self._default_population(name),
             **kwargs,
         )
         if self._search_state is not None:  # restored by load()
@@ -298,6 +299,16 @@ class EpisodicAlgorithm(BaseAlgorithm):
             else np.asarray(sample)[None]
         )
         return int(self.contexts_of(batch).shape[1])
+
+    def _default_population(self, name: str) -> int | None:
+        """The optimizer's default population, rounded up to a multiple of the env slots (and even), so that
+        the last round of a generation does not leave slots idle."""
+        default = getattr(search.REGISTRY[name], "default_population_size", None)
+        if default is None or self.env is None:
+            return None
+        n_slots = self.env.num_envs
+        n = int(np.ceil(default(self.actor.dim) / n_slots)) * n_slots
+        return n if n % 2 == 0 else n + n_slots
 
     def _make_batched(self) -> None:
         assert self.env is not None
