@@ -10,6 +10,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.optimize
 
+from sb3_policysearch.search.duals import largest_feasible_step
 from sb3_policysearch.search.gaussian import ContextualGaussian, default_context_features
 from sb3_policysearch.search.linalg import cholesky
 from sb3_policysearch.search.surrogate import quadratic_features
@@ -306,8 +307,5 @@ def _interpolate_contextual(
 
     if feasible(new):
         return new, 1.0
-    lo, hi = 0.0, 1.0
-    while hi - lo > 1e-6:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if feasible(at(mid)) else (lo, mid)
-    return at(lo), lo
+    t = largest_feasible_step(lambda t: feasible(at(t)))
+    return at(t), t

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ __all__ = [
     "MoreSolution",
     "RepsSolution",
     "interpolate_to_bounds",
+    "largest_feasible_step",
     "more_closed_form",
     "more_dual",
     "more_eta_lower_bound",
@@ -170,14 +172,22 @@ def interpolate_to_bounds(
 
     if feasible(new):
         return new, 1.0
+    t = largest_feasible_step(lambda t: feasible(_interpolate(old, new, t)), tol)
+    return _interpolate(old, new, t), t
+
+
+def largest_feasible_step(feasible: Callable[[float], bool], tol: float = 1e-6) -> float:
+    """Bisection for the end of a feasible interval ``[0, t_max]`` in ``[0, 1]`` (``t = 0`` feasible).
+
+    :param feasible: whether the step ``t`` meets the bounds.
+    :param tol: tolerance on ``t``.
+    :return: a feasible ``t`` within ``tol`` of ``t_max``.
+    """
     lo, hi = 0.0, 1.0
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        if feasible(_interpolate(old, new, mid)):
-            lo = mid
-        else:
-            hi = mid
-    return _interpolate(old, new, lo), lo
+        lo, hi = (mid, hi) if feasible(mid) else (lo, mid)
+    return lo
 
 
 @dataclass
