@@ -30,6 +30,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_policysearch.common.episode_buffer import EpisodeRolloutBuffer, EpisodeSamples
+from sb3_policysearch.common.safe_state import save_with_state
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
 
 __all__ = ["LikelihoodRatioAlgorithm", "PolicyGradientAlgorithm", "actor_parameters", "distribution_kl"]
@@ -219,6 +220,16 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor_params", "critic_params"]
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """Save as an SB3 zip, plus the same state pickle-free (:func:`sb3_policysearch.hub.load_checkpoint`
+        reads it).
+
+        :param path: file path or buffer.
+        :param exclude: attribute names not to save.
+        :param include: attribute names to save in addition.
+        """
+        save_with_state(self, path, exclude=exclude, include=include)
 
     def set_parameters(self, *args: Any, **kwargs: Any) -> None:
         """SB3's ``set_parameters``; the actor/critic split is recomputed afterwards.

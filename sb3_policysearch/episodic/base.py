@@ -38,6 +38,7 @@ from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
 from sb3_policysearch import search
 from sb3_policysearch.common.normalization import ObsNormalizer
+from sb3_policysearch.common.safe_state import save_with_state
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
 from sb3_policysearch.policies.goal import GoalErrorPolicy
@@ -382,10 +383,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self._make_batched()
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "search", "actor", "batched", "_init_policy_state"]
+        return [*super()._excluded_save_params(), "search", "actor", "batched", "_init_policy_state", "_predict_actors"]
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        """Save as an SB3 zip, with the complete search state (distribution, step statistics, RNGs).
+        """Save as an SB3 zip, with the complete search state (distribution, step statistics, RNGs), and the
+        same state pickle-free (:func:`sb3_policysearch.hub.load_checkpoint` reads it).
 
         :param path: file path or buffer.
         :param exclude: attribute names not to save.
@@ -393,7 +395,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """
         self._search_state = self.search.state_dict()
         try:
-            super().save(path, exclude=exclude, include=include)
+            save_with_state(self, path, exclude=exclude, include=include)
         finally:
             self._search_state = None
 

@@ -1,0 +1,330 @@
+"""Pickle-free checkpoints: the state of an algorithm as JSON, beside SB3's zip entries.
+
+SB3's ``save`` writes a zip whose ``data`` entry stores every attribute that is not plain JSON (the spaces, the
+policy class, numpy arrays, RNGs, the search state) as a cloudpickle blob, and ``load`` unpickles them: a crafted
+zip runs arbitrary code under ``PPO.load``. The algorithms of this package write one more entry,
+:data:`STATE_ENTRY`, holding the same attributes in a typed JSON encoding (:func:`encode`) that is decoded
+(:func:`decode`) without importing or calling anything a file names, except
+
+- classes from the modules of torch, Stable-Baselines3, Gymnasium's spaces and this package (policy classes,
+  activation functions, optimizers, features extractors): a class, never called at decode time;
+- the fixed list :data:`SAFE_OBJECT_TYPES` (schedules, running statistics), rebuilt from their attributes;
+- numpy arrays of numeric dtypes, numpy bit generators, Gymnasium spaces.
+
+What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"`` field, so that
+:func:`sb3_policysearch.hub.load_checkpoint` can name it instead of guessing. The weights stay in SB3's ``.pth``
+entries, which SB3 itself reads with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import base64
+import collections
+import importlib
+import io
+import json
+import pathlib
+import zipfile
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import open_path
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "SAFE_CLASS_MODULES",
+    "STATE_ENTRY",
+    "UnencodableError",
+    "decode",
+    "encode",
+    "read_state_entry",
+    "save_with_state",
+]
+
+#: name of the zip entry holding the JSON state
+STATE_ENTRY = "sb3_policysearch.json"
+FORMAT = "sb3_policysearch.checkpoint"
+FORMAT_VERSION = 1
+#: modules whose classes a checkpoint may name (as a value, e.g. ``policy_class`` or ``activation_fn``)
+SAFE_CLASS_MODULES = ("torch", "stable_baselines3", "sb3_policysearch", "gymnasium.spaces")
+#: objects rebuilt from their attribute dict (``cls.__new__`` + ``__dict__.update``): nothing is called
+SAFE_OBJECT_TYPES = (
+    "sb3_policysearch.common.normalization:ObsNormalizer",
+    "sb3_policysearch.common.normalization:_Moments",
+    "stable_baselines3.common.running_mean_std:RunningMeanStd",
+    "stable_baselines3.common.utils:ConstantSchedule",
+    "stable_baselines3.common.utils:FloatSchedule",
+    "stable_baselines3.common.utils:LinearSchedule",
+    "rl_zoo3.utils:SimpleLinearSchedule",
+)
+_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+_TAG = "__t__"
+#: attributes that ``_setup_model`` rebuilds from the others
+_REBUILT = ("lr_schedule",)
+
+
+class UnencodableError(TypeError):
+    """A value has no pickle-free encoding (a function, an object of a user's class)."""
+
+
+def _qualified(obj: type) -> str:
+    return f"{obj.__module__}:{obj.__qualname__}"
+
+
+def _safe_module(module: str) -> bool:
+    return any(module == m or module.startswith(m + ".") for m in SAFE_CLASS_MODULES)
+
+
+def _import_class(name: str, allowed: tuple[str, ...] | None = None) -> type:
+    """The class ``module:qualname``, imported only from the allowed modules (or the exact names ``allowed``)."""
+    module, _, qualname = name.partition(":")
+    if allowed is not None:
+        if name not in allowed:
+            raise ValueError(f"the checkpoint names {name!r}, which is not one of the objects it may hold")
+    elif not _safe_module(module):
+        raise ValueError(
+            f"the checkpoint names the class {name!r} from outside {', '.join(SAFE_CLASS_MODULES)}; "
+            "pass it with custom_objects={...} if you trust it"
+        )
+    obj: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    if not isinstance(obj, type):
+        raise ValueError(f"the checkpoint names {name!r}, which is not a class")
+    return obj
+
+
+def _encode_array(value: np.ndarray) -> dict[str, Any]:
+    if value.dtype.kind not in "biufc":
+        raise UnencodableError(f"numpy array of dtype {value.dtype}")
+    data = np.array(value, order="C", copy=True)  # (ascontiguousarray would make 0-d arrays 1-d)
+    return {
+        _TAG: "ndarray",
+        "dtype": data.dtype.str,
+        "shape": list(value.shape),
+        "data": base64.b64encode(data.tobytes()).decode("ascii"),
+    }
+
+
+def _encode_space(space: spaces.Space) -> dict[str, Any]:
+    if isinstance(space, spaces.Box):
+        return {_TAG: "Box", "low": _encode_array(space.low), "high": _encode_array(space.high)}
+    if isinstance(space, spaces.Discrete):
+        return {_TAG: "Discrete", "n": int(space.n), "start": int(space.start)}
+    if isinstance(space, spaces.MultiDiscrete):
+        return {_TAG: "MultiDiscrete", "nvec": _encode_array(space.nvec), "start": _encode_array(space.start)}
+    if isinstance(space, spaces.MultiBinary):
+        return {_TAG: "MultiBinary", "n": encode(space.n)}
+    if isinstance(space, spaces.Dict):
+        return {_TAG: "Dict", "spaces": [[k, _encode_space(s)] for k, s in space.spaces.items()]}
+    if isinstance(space, spaces.Tuple):
+        return {_TAG: "Tuple", "spaces": [_encode_space(s) for s in space.spaces]}
+    raise UnencodableError(f"space {type(space).__name__}")
+
+
+def encode(value: Any) -> Any:
+    """A JSON-serialisable form of ``value`` that :func:`decode` turns back into an equal value.
+
+    :param value: plain Python values, containers (dict, list, tuple, deque), numpy arrays and scalars, numpy
+        Generators, Gymnasium spaces, classes from :data:`SAFE_CLASS_MODULES`, objects of
+        :data:`SAFE_OBJECT_TYPES`.
+    :return: the encoding.
+    :raises UnencodableError: for anything else.
+    """
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, float)) and not isinstance(value, np.generic):
+        return value
+    if isinstance(value, np.ndarray):
+        return _encode_array(value)
+    if isinstance(value, np.generic):
+        return {_TAG: "scalar", "array": _encode_array(np.asarray(value))}
+    if isinstance(value, list):
+        return [encode(v) for v in value]
+    if isinstance(value, tuple):
+        return {_TAG: "tuple", "items": [encode(v) for v in value]}
+    if isinstance(value, collections.deque):
+        return {_TAG: "deque", "items": [encode(v) for v in value], "maxlen": value.maxlen}
+    if isinstance(value, dict):
+        if all(isinstance(k, str) for k in value) and _TAG not in value:
+            return {k: encode(v) for k, v in value.items()}
+        return {_TAG: "dict", "items": [[encode(k), encode(v)] for k, v in value.items()]}
+    if isinstance(value, np.random.Generator):
+        bit_generator = value.bit_generator
+        name = type(bit_generator).__name__
+        if name not in _BIT_GENERATORS:
+            raise UnencodableError(f"bit generator {name}")
+        return {_TAG: "generator", "bit_generator": name, "state": encode(bit_generator.state)}
+    if isinstance(value, spaces.Space):
+        return _encode_space(value)
+    if isinstance(value, type):
+        if not _safe_module(value.__module__):
+            raise UnencodableError(f"class {_qualified(value)}")
+        return {_TAG: "class", "name": _qualified(value)}
+    name = _qualified(type(value))
+    if name in SAFE_OBJECT_TYPES:
+        return {_TAG: "object", "type": name, "attributes": encode(vars(value))}
+    raise UnencodableError(f"{type(value).__module__}.{type(value).__qualname__} object")
+
+
+def _decode_array(blob: dict[str, Any]) -> np.ndarray:
+    dtype = np.dtype(blob["dtype"])
+    if dtype.kind not in "biufc":
+        raise ValueError(f"the checkpoint holds an array of dtype {dtype}; only numeric arrays are read")
+    raw = base64.b64decode(blob["data"], validate=True)
+    return np.frombuffer(raw, dtype=dtype).reshape(tuple(blob["shape"])).copy()
+
+
+def _decode_space(blob: dict[str, Any]) -> spaces.Space:
+    kind = blob[_TAG]
+    if kind == "Box":
+        low, high = _decode_array(blob["low"]), _decode_array(blob["high"])
+        return spaces.Box(low=low, high=high, dtype=low.dtype)
+    if kind == "Discrete":
+        return spaces.Discrete(int(blob["n"]), start=int(blob["start"]))
+    if kind == "MultiDiscrete":
+        nvec = _decode_array(blob["nvec"])
+        return spaces.MultiDiscrete(nvec, dtype=nvec.dtype, start=_decode_array(blob["start"]))
+    if kind == "MultiBinary":
+        return spaces.MultiBinary(decode(blob["n"]))
+    if kind == "Dict":
+        return spaces.Dict({str(k): _decode_space(s) for k, s in blob["spaces"]})
+    return spaces.Tuple([_decode_space(s) for s in blob["spaces"]])
+
+
+_SPACE_TAGS = ("Box", "Discrete", "MultiDiscrete", "MultiBinary", "Dict", "Tuple")
+
+
+def decode(blob: Any) -> Any:
+    """Invert :func:`encode`.
+
+    :param blob: an encoding read from JSON.
+    :return: the value.
+    :raises ValueError: for a tag or a class that a checkpoint may not hold.
+    """
+    if isinstance(blob, list):
+        return [decode(v) for v in blob]
+    if not isinstance(blob, dict):
+        return blob
+    kind = blob.get(_TAG)
+    if kind is None:
+        return {k: decode(v) for k, v in blob.items()}
+    if kind == "ndarray":
+        return _decode_array(blob)
+    if kind == "scalar":
+        return _decode_array(blob["array"])[()]
+    if kind == "tuple":
+        return tuple(decode(v) for v in blob["items"])
+    if kind == "deque":
+        return collections.deque((decode(v) for v in blob["items"]), maxlen=blob["maxlen"])
+    if kind == "dict":
+        return {decode(k): decode(v) for k, v in blob["items"]}
+    if kind == "generator":
+        name = blob["bit_generator"]
+        if name not in _BIT_GENERATORS:
+            raise ValueError(f"unknown bit generator {name!r} in the checkpoint")
+        bit_generator = getattr(np.random, name)()
+        bit_generator.state = decode(blob["state"])
+        return np.random.Generator(bit_generator)
+    if kind in _SPACE_TAGS:
+        return _decode_space(blob)
+    if kind == "class":
+        return _import_class(str(blob["name"]))
+    if kind == "object":
+        cls = _import_class(str(blob["type"]), allowed=SAFE_OBJECT_TYPES)
+        obj: Any = object.__new__(cls)
+        obj.__dict__.update(decode(blob["attributes"]))
+        return obj
+    raise ValueError(f"unknown tag {kind!r} in the checkpoint")
+
+
+def _saved_attributes(model: BaseAlgorithm, exclude: Any, include: Any) -> dict[str, Any]:
+    """The attributes SB3's ``save`` writes to the ``data`` entry (same exclusion rules)."""
+    data = model.__dict__.copy()
+    excluded = set(exclude or ()).union(model._excluded_save_params())
+    if include is not None:
+        excluded = excluded.difference(include)
+    state_dicts, torch_variables = model._get_torch_save_params()
+    excluded.update(name.split(".")[0] for name in state_dicts + torch_variables)
+    for name in excluded:
+        data.pop(name, None)
+    return data
+
+
+def state_entry(model: BaseAlgorithm, algorithm: str, exclude: Any = None, include: Any = None) -> dict[str, Any]:
+    """The JSON document of :data:`STATE_ENTRY` for ``model``.
+
+    :param model: the algorithm.
+    :param algorithm: its registry name.
+    :param exclude: attribute names not to save (as in ``save``).
+    :param include: attribute names to save in addition.
+    :return: ``{"format", "version", "algorithm", "attributes", "unencoded"}``.
+    """
+    from sb3_policysearch import __version__
+
+    attributes, unencoded = {}, {}
+    for name, value in _saved_attributes(model, exclude, include).items():
+        if name in _REBUILT:
+            continue
+        try:
+            attributes[name] = encode(value)
+        except UnencodableError as exc:
+            unencoded[name] = str(exc)
+    return {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "sb3_policysearch": __version__,
+        "algorithm": algorithm,
+        "class": type(model).__name__,
+        "attributes": attributes,
+        "unencoded": unencoded,
+    }
+
+
+def save_with_state(model: BaseAlgorithm, path: Any, exclude: Any = None, include: Any = None) -> None:
+    """SB3's ``save`` plus the pickle-free :data:`STATE_ENTRY` (SB3's ``load`` reads the zip as before).
+
+    :param model: the algorithm.
+    :param path: file path (``.zip`` added when missing, as SB3 does) or a writable buffer.
+    :param exclude: attribute names not to save.
+    :param include: attribute names to save in addition.
+    """
+    buffer = io.BytesIO()
+    BaseAlgorithm.save(model, buffer, exclude=exclude, include=include)
+    document = state_entry(model, type(model).__name__.lower(), exclude, include)
+    file = open_path(path, "w", verbose=0, suffix="zip")
+    try:
+        with zipfile.ZipFile(buffer) as source, zipfile.ZipFile(file, mode="w") as target:
+            for info in source.infolist():
+                target.writestr(info, source.read(info.filename))
+            target.writestr(STATE_ENTRY, json.dumps(document))
+    finally:
+        if isinstance(path, (str, pathlib.Path)):
+            file.close()
+
+
+def read_state_entry(archive: zipfile.ZipFile) -> dict[str, Any] | None:
+    """The JSON document of :data:`STATE_ENTRY`, or None when the zip has none.
+
+    :param archive: the open checkpoint.
+    :return: the document.
+    :raises ValueError: when the entry is not valid JSON or of another format or version.
+    """
+    if STATE_ENTRY not in archive.namelist():
+        return None
+    try:
+        document = json.loads(archive.read(STATE_ENTRY).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"the checkpoint's {STATE_ENTRY} entry is corrupted (not valid JSON: {exc})") from exc
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        raise ValueError(f"the checkpoint's {STATE_ENTRY} entry is not an {FORMAT} document")
+    if document.get("version") != FORMAT_VERSION:
+        raise ValueError(
+            f"the checkpoint's state has format version {document.get('version')}; this sb3_policysearch reads "
+            f"version {FORMAT_VERSION}: install the sb3_policysearch version that wrote it "
+            f"({document.get('sb3_policysearch')})"
+        )
+    return document

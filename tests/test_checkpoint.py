@@ -1,0 +1,236 @@
+"""Pickle-free checkpoints: the JSON codec, load_checkpoint against SB3's load, and crafted zips."""
+
+from __future__ import annotations
+
+import base64
+import collections
+import io
+import json
+import pickle
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_policysearch import ALGORITHMS, MORE, REPS, EpisodicAlgorithm
+from sb3_policysearch.common.safe_state import STATE_ENTRY, decode, encode
+from sb3_policysearch.hub import UnsafeCheckpointError, load_checkpoint
+from tests.test_episodic import fetch_env
+
+ACTION_BASED_KWARGS = {"trpo": {"n_steps": 64}, "nac": {"n_steps": 64}}
+
+
+def _train(name: str, seed: int = 0):
+    cls = ALGORITHMS[name]
+    episodic = issubclass(cls, EpisodicAlgorithm)
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=seed)
+    model = cls("LinearPolicy" if episodic else "MlpPolicy", env, seed=seed, **ACTION_BASED_KWARGS.get(name, {}))
+    return model.learn(300)
+
+
+def _flat(model) -> th.Tensor:
+    return th.nn.utils.parameters_to_vector(model.policy.parameters()).detach().clone()
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_every_algorithm_loads_pickle_free_and_continues_as_sb3_load(name, tmp_path):
+    model = _train(name)
+    path = tmp_path / "model.zip"
+    model.save(path)
+    with zipfile.ZipFile(path) as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    assert document["algorithm"] == name and document["unencoded"] == {}
+    obs = np.random.default_rng(0).normal(size=(7, 3)).astype(np.float32)
+    loaded = load_checkpoint(path, env=make_vec_env("Pendulum-v1", n_envs=2, seed=1))
+    assert type(loaded) is type(model) and loaded.num_timesteps == model.num_timesteps
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    th.testing.assert_close(_flat(loaded), _flat(model), rtol=0, atol=0)
+    # training continues exactly as after SB3's own (unpickling) load
+    loaded.learn(300, reset_num_timesteps=False)
+    after_ours = _flat(loaded)
+    reference = type(model).load(path, env=make_vec_env("Pendulum-v1", n_envs=2, seed=1))
+    reference.learn(300, reset_num_timesteps=False)
+    th.testing.assert_close(after_ours, _flat(reference), rtol=0, atol=0)
+    assert not th.equal(after_ours, _flat(model))  # the continuation did update
+
+
+def test_contextual_search_round_trip(tmp_path):
+    model = REPS("GoalErrorPolicy", fetch_env(2), seed=0, context="desired_goal", population_size=6, sigma=0.5)
+    model.learn(600)
+    model.save(tmp_path / "creps")
+    loaded = load_checkpoint(tmp_path / "creps.zip")
+    assert isinstance(loaded, REPS) and loaded.context == "desired_goal"
+    obs = model.env.reset()
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+    for key, value in model.search.state_dict().items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(loaded.search.state_dict()[key], value)
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        np.array([[1.5, np.nan], [np.inf, -0.0]]),
+        np.arange(6, dtype=np.int16).reshape(3, 2),
+        np.array([True, False]),
+        np.float32(2.5),
+        (1, "a", None, (2.0,)),
+        {None: np.zeros(2), 3: "x", "__t__": 1},
+        collections.deque([{"r": 1.0, "l": 3}], maxlen=5),
+        spaces.Dict({"a": spaces.Box(-1, np.array([1.0, 2.0]), dtype=np.float64), "b": spaces.Discrete(4, start=1)}),
+        spaces.Tuple((spaces.MultiDiscrete([3, 2]), spaces.MultiBinary(3))),
+        th.nn.Tanh,
+    ],
+)
+def test_codec_round_trips_exactly(value):
+    back = decode(json.loads(json.dumps(encode(value))))
+    assert type(back) is type(value)
+    if isinstance(value, np.ndarray):
+        assert back.dtype == value.dtype
+        np.testing.assert_array_equal(back, value)
+    elif isinstance(value, dict):
+        assert back.keys() == value.keys()
+        np.testing.assert_array_equal(back[None], value[None])
+    elif isinstance(value, collections.deque):
+        assert back == value and back.maxlen == 5
+    else:
+        assert back == value
+
+
+def test_codec_generator_continues_the_same_stream():
+    rng = np.random.default_rng(3)
+    rng.normal(size=5)
+    copy = decode(json.loads(json.dumps(encode(rng))))
+    np.testing.assert_array_equal(copy.normal(size=10), rng.normal(size=10))
+
+
+@pytest.mark.parametrize(
+    "blob, message",
+    [
+        ({"__t__": "class", "name": "os:system"}, "outside"),
+        ({"__t__": "class", "name": "torch:load"}, "not a class"),
+        ({"__t__": "object", "type": "collections:OrderedDict", "attributes": {}}, "not one of the objects"),
+        ({"__t__": "ndarray", "dtype": "|O", "shape": [1], "data": ""}, "only numeric"),
+        ({"__t__": "generator", "bit_generator": "Evil", "state": {}}, "bit generator"),
+        ({"__t__": "pickle"}, "unknown tag"),
+    ],
+)
+def test_decode_refuses_what_a_checkpoint_may_not_hold(blob, message):
+    with pytest.raises(ValueError, match=message):
+        decode(blob)
+
+
+class _Payload:
+    """Unpickling this creates ``marker``: a stand-in for any code a crafted file could run."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _rewrite(path: Path, target: Path, replace: dict[str, bytes], drop: tuple[str, ...] = ()) -> None:
+    with zipfile.ZipFile(path) as source, zipfile.ZipFile(target, "w") as out:
+        for info in source.infolist():
+            if info.filename in drop:
+                continue
+            out.writestr(info.filename, replace.get(info.filename, source.read(info.filename)))
+
+
+def _crafted_data(path: Path, marker: Path) -> bytes:
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    blob = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
+    data["policy_class"] = {":type:": "<class 'type'>", ":serialized:": blob}
+    return json.dumps(data).encode()
+
+
+def test_crafted_zip_runs_code_under_sb3_load_and_none_under_load_checkpoint(tmp_path):
+    model = _train("cem")
+    model.save(tmp_path / "honest.zip")
+    marker = tmp_path / "pwned"
+    crafted = tmp_path / "crafted.zip"
+    _rewrite(tmp_path / "honest.zip", crafted, {"data": _crafted_data(tmp_path / "honest.zip", marker)})
+
+    with pytest.raises(Exception):  # noqa: B017  (whatever fails after the payload ran)
+        PPO.load(crafted)
+    assert marker.exists(), "SB3's load unpickles the data entry"
+    marker.unlink()
+
+    loaded = load_checkpoint(crafted)  # the pickled entry is never read
+    assert not marker.exists()
+    obs = np.zeros((2, 3), dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+
+    stripped = tmp_path / "stripped.zip"
+    _rewrite(crafted, stripped, {}, drop=(STATE_ENTRY,))
+    with pytest.raises(UnsafeCheckpointError, match=r"trust_remote_code=True.*") as info:
+        load_checkpoint(stripped, algo="cem")
+    assert "policy_class" in str(info.value) and not marker.exists()
+
+
+def test_crafted_weights_are_refused(tmp_path):
+    model = _train("pgpe")
+    model.save(tmp_path / "honest.zip")
+    marker = tmp_path / "pwned"
+    buffer = io.BytesIO()
+    th.save({"weight": _Payload(marker)}, buffer)
+    _rewrite(tmp_path / "honest.zip", tmp_path / "crafted.zip", {"policy.pth": buffer.getvalue()})
+    with pytest.raises(ValueError, match="not plain tensor files"):
+        load_checkpoint(tmp_path / "crafted.zip")
+    assert not marker.exists()
+
+
+def test_state_entry_with_a_foreign_class_is_refused(tmp_path):
+    model = _train("cem")
+    model.save(tmp_path / "honest.zip")
+    with zipfile.ZipFile(tmp_path / "honest.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    document["attributes"]["policy_class"] = {"__t__": "class", "name": "subprocess:Popen"}
+    _rewrite(tmp_path / "honest.zip", tmp_path / "bad.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match="outside torch"):
+        load_checkpoint(tmp_path / "bad.zip")
+
+
+def test_bad_checkpoints_get_clear_errors(tmp_path):
+    model = _train("cem")
+    model.save(tmp_path / "cem.zip")
+    with pytest.raises(ValueError, match=r"holds a CEM model.*cannot be loaded as MORE"):
+        load_checkpoint(tmp_path / "cem.zip", algo=MORE)
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a zip file"):
+        load_checkpoint(tmp_path / "junk.zip")
+    _rewrite(tmp_path / "cem.zip", tmp_path / "corrupt.zip", {STATE_ENTRY: b"{truncated"})
+    with pytest.raises(ValueError, match="corrupted"):
+        load_checkpoint(tmp_path / "corrupt.zip")
+    with pytest.raises(ValueError, match=r"[Ss]paces do not match"):
+        load_checkpoint(tmp_path / "cem.zip", env=make_vec_env("MountainCarContinuous-v0", n_envs=2))
+
+
+def test_unencodable_values_are_named_and_can_be_supplied(tmp_path):
+    def goal(obs):
+        return obs["desired_goal"]
+
+    model = REPS("GoalErrorPolicy", fetch_env(2), seed=0, context=goal, population_size=4)
+    model.save(tmp_path / "fn.zip")
+    with pytest.raises(UnsafeCheckpointError, match=r"\['context'\].*custom_objects"):
+        load_checkpoint(tmp_path / "fn.zip")
+    loaded = load_checkpoint(tmp_path / "fn.zip", custom_objects={"context": goal})
+    obs = model.env.reset()
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+
+
+def test_sb3_checkpoints_need_trust(tmp_path):
+    ppo = PPO("MlpPolicy", "Pendulum-v1", n_steps=64, seed=0)
+    ppo.save(tmp_path / "ppo.zip")
+    with pytest.raises(UnsafeCheckpointError, match="not saved by sb3_policysearch"):
+        load_checkpoint(tmp_path / "ppo.zip", algo=PPO)
+    loaded = load_checkpoint(tmp_path / "ppo.zip", algo=PPO, trust_remote_code=True)
+    obs = np.zeros((1, 3), dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], ppo.predict(obs, deterministic=True)[0])
