@@ -1,0 +1,154 @@
+"""Run every entry of ``zoo_configs/`` through the zoo command line and record what it reaches.
+
+For each algorithm file and env entry, and each seed: ``python -m sb3_policysearch.train --algo A --env E --seed S
+-f TMP --eval-freq -1`` (the shipped config, no flags changed), then the saved model is loaded with
+``sb3_policysearch.hub.load_checkpoint`` and evaluated for 10 episodes (deterministic / mean policy) on a fresh
+env seeded ``10_000 + S``. Writes ``results/zoo_configs.{json,md,png}``; docs/zoo.md quotes the table.
+
+    OMP_NUM_THREADS=1 python benchmarks/zoo_configs.py            # every entry, 3 seeds, 2 workers
+    OMP_NUM_THREADS=1 python benchmarks/zoo_configs.py --algos cem,trpo --envs InvertedPendulum-v5 --seeds 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import pathlib
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+import yaml
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
+
+
+def entries(algos: list[str] | None, envs: list[str] | None) -> list[tuple[str, str, int]]:
+    out = []
+    for path in sorted(CONFIGS.glob("*.yml")):
+        algo = path.stem
+        if algos and algo not in algos:
+            continue
+        for env_id, params in yaml.safe_load(path.read_text()).items():
+            if envs and env_id not in envs:
+                continue
+            out.append((algo, env_id, int(float(params["n_timesteps"]))))
+    return out
+
+
+def evaluate(model: Any, env_id: str, seed: int, n_episodes: int = 10) -> tuple[float, float | None]:
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env(env_id, n_envs=1, seed=seed)
+    returns, successes = [], []
+    obs, total = env.reset(), 0.0
+    while len(returns) < n_episodes:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, done, info = env.step(action)
+        total += float(reward[0])
+        if done[0]:
+            returns.append(total)
+            total = 0.0
+            if "is_success" in info[0]:
+                successes.append(float(info[0]["is_success"]))
+    env.close()
+    return float(np.mean(returns)), (float(np.mean(successes)) if successes else None)
+
+
+def run(job: tuple[str, str, int, int]) -> dict[str, Any]:
+    algo, env_id, budget, seed = job
+    from sb3_policysearch.hub import load_checkpoint
+    from sb3_policysearch.train import main
+
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        main(["--algo", algo, "--env", env_id, "--seed", str(seed), "-f", folder, "--eval-freq", "-1", "--verbose=0"])
+        elapsed = time.perf_counter() - start
+        model = load_checkpoint(pathlib.Path(folder) / algo / f"{env_id}_1" / f"{env_id}.zip")
+        mean, success = evaluate(model, env_id, 10_000 + seed)
+    print(f"{algo} {env_id} seed {seed}: {mean:.1f} ({elapsed:.0f}s)", flush=True)
+    row = {"algo": algo, "env": env_id, "seed": seed, "budget": budget, "return": mean, "success": success}
+    return {**row, "s": elapsed}
+
+
+def fmt(values: list[float], digits: int = 1) -> str:
+    v = np.asarray(values)
+    return f"{np.median(v):.{digits}f} [{v.min():.{digits}f}, {v.max():.{digits}f}]"
+
+
+def write(rows: list[dict[str, Any]], stem: str, command: str) -> None:
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(rows, indent=1))
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    algos = list(dict.fromkeys(r["algo"] for r in rows))
+    lines = [
+        "| algo | env | budget | eval return, median [min, max] | success | train s (median) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for algo in algos:
+        for env_id in envs:
+            sel = [r for r in rows if r["algo"] == algo and r["env"] == env_id]
+            if not sel:
+                continue
+            succ = [r["success"] for r in sel if r["success"] is not None]
+            lines.append(
+                f"| {algo} | {env_id} | {sel[0]['budget']:,} | {fmt([r['return'] for r in sel])} | "
+                f"{fmt(succ, 2) if succ else ''} | {np.median([r['s'] for r in sel]):.0f} |"
+            )
+    n_seeds = len({r["seed"] for r in rows})
+    lines.append("")
+    lines.append(
+        f"`{command}` on 2 CPU cores, {n_seeds} seed(s): each shipped `zoo_configs/<algo>.yml` entry as is "
+        "through `python -m sb3_policysearch.train`; return = mean over 10 episodes of the deterministic "
+        "(mean) policy on a fresh env; success = FetchReach's is_success at episode end."
+    )
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, axes = plt.subplots(1, len(envs), figsize=(4 * len(envs), 4), squeeze=False)
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        names = [a for a in algos if any(r["algo"] == a and r["env"] == env_id for r in rows)]
+        for i, algo in enumerate(names):
+            vals = [r["return"] for r in rows if r["algo"] == algo and r["env"] == env_id]
+            ax.scatter([i] * len(vals), vals, s=12)
+            ax.plot([i - 0.3, i + 0.3], [np.median(vals)] * 2, color="k")
+        ax.set_xticks(range(len(names)), names, rotation=60)
+        ax.set_title(env_id)
+        ax.set_ylabel("eval return")
+    fig.tight_layout()
+    fig.savefig(RESULTS / f"{stem}.png", dpi=80)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algos", default="", help="comma-separated zoo keys (default: every file)")
+    parser.add_argument("--envs", default="", help="comma-separated env ids (default: every entry)")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--stem", default="zoo_configs")
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    selected = entries([a for a in args.algos.split(",") if a], [e for e in args.envs.split(",") if e])
+    jobs = [(a, e, b, s) for a, e, b in selected for s in range(args.seeds)]
+    jobs.sort(key=lambda j: -j[2])  # long jobs first
+    with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=1) as pool:
+        rows = pool.map(run, jobs, chunksize=1)
+    order = {(a, e): i for i, (a, e, _) in enumerate(selected)}
+    rows.sort(key=lambda r: (order[(r["algo"], r["env"])], r["seed"]))
+    command = "OMP_NUM_THREADS=1 python benchmarks/zoo_configs.py" + "".join(
+        f" --{k} {v}" for k, v in (("algos", args.algos), ("envs", args.envs)) if v
+    )
+    write(rows, args.stem, command)
+
+
+if __name__ == "__main__":
+    main()

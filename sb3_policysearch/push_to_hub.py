@@ -1,0 +1,82 @@
+"""``python -m sb3_policysearch.push_to_hub``: package an RL Zoo run (and upload it to the Hugging Face Hub).
+
+    python -m sb3_policysearch.push_to_hub --algo cem --env InvertedPendulum-v5 -f logs/ -orga ORG
+    python -m sb3_policysearch.push_to_hub --algo cem --env InvertedPendulum-v5 -f logs/ -orga ORG --no-push
+
+The repository folder (``--local-dir``/``{algo}-{env}``) is written by :func:`sb3_policysearch.hub.package_to_hub`;
+without ``--no-push`` it is uploaded with :func:`sb3_policysearch.hub.push_to_hub`. The model is read with
+``load_checkpoint``; the run's ``vecnormalize.pkl`` (written by its training) with SB3's ``VecNormalize.load``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+
+from sb3_policysearch.envs import ensure_registered
+from sb3_policysearch.hub import load_checkpoint, model_name, package_to_hub, push_to_hub
+
+
+def main(argv: list[str] | None = None) -> pathlib.Path:
+    """Package (and push) the latest (or ``--exp-id``) run of an algorithm on an env.
+
+    :param argv: command-line arguments (default ``sys.argv[1:]``).
+    :return: the repository folder.
+    """
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", required=True)
+    parser.add_argument("--env", required=True)
+    parser.add_argument("-f", "--folder", default="logs", help="RL Zoo log folder")
+    parser.add_argument("--exp-id", type=int, default=0, help="run number (0: the latest)")
+    parser.add_argument("--load-best", action="store_true", help="package best_model.zip instead of the final one")
+    parser.add_argument("-orga", "--organization", required=True, help="Hub user or organization")
+    parser.add_argument("-name", "--repo-name", default=None, help="default: {algo}-{env}")
+    parser.add_argument("--local-dir", default="hub", help="where the repository folder is written")
+    parser.add_argument("--no-push", action="store_true", help="only write the folder")
+    parser.add_argument("--video-length", type=int, default=0, help="steps of replay.mp4 (0: none)")
+    parser.add_argument("--n-eval-episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("-m", "--commit-message", default="Upload sb3_policysearch agent")
+    parser.add_argument("--trust-remote-code", action="store_true", help="allow a checkpoint that needs unpickling")
+    args = parser.parse_args(argv)
+    ensure_registered(args.env)
+
+    from rl_zoo3.utils import get_latest_run_id
+
+    env_name = args.env.replace("/", "-")
+    algo_folder = os.path.join(args.folder, args.algo)
+    exp_id = args.exp_id or get_latest_run_id(algo_folder, env_name)
+    run = pathlib.Path(algo_folder) / f"{env_name}_{exp_id}"
+    checkpoint = run / ("best_model.zip" if args.load_best else f"{env_name}.zip")
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"no model at {checkpoint}: train it with python -m sb3_policysearch.train first")
+    env = None
+    stats = run / env_name / "vecnormalize.pkl"
+    if stats.is_file():  # the run's own normalisation statistics, written by its training (rl-zoo's pickle)
+        from stable_baselines3.common.env_util import make_vec_env
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = VecNormalize.load(str(stats), make_vec_env(args.env, n_envs=1))
+    model = load_checkpoint(checkpoint, algo=args.algo, env=env, trust_remote_code=args.trust_remote_code)
+    name = args.repo_name or model_name(args.algo, args.env)
+    repo_id = f"{args.organization}/{name}"
+    folder = package_to_hub(
+        model,
+        args.env,
+        pathlib.Path(args.local_dir) / name,
+        algo=args.algo,
+        log_path=run,
+        repo_id=repo_id,
+        n_eval_episodes=args.n_eval_episodes,
+        video_length=args.video_length,
+        seed=args.seed,
+    )
+    print(f"Packaged {checkpoint} as {folder}")
+    if not args.no_push:
+        print(f"Pushed to {push_to_hub(folder, repo_id, commit_message=args.commit_message)}")
+    return folder
+
+
+if __name__ == "__main__":
+    main()

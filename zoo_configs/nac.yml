@@ -1,0 +1,30 @@
+# rl-zoo hyperparameters of NAC (sb3_policysearch): python -m sb3_policysearch.train --algo nac --env ENV
+# Library defaults otherwise; results of every entry: docs/zoo.md (benchmarks/zoo_configs.py).
+Pendulum-v1:
+  n_envs: 2
+  n_timesteps: !!float 1e5
+  policy: MlpPolicy
+  n_steps: 1024
+  gamma: 0.9
+  gae_lambda: 0.95
+InvertedPendulum-v5:
+  n_envs: 1
+  n_timesteps: !!float 5e4
+  policy: MlpPolicy
+  n_steps: 1024
+  gamma: 0.99
+  gae_lambda: 0.95
+Reacher-v5:
+  n_envs: 1
+  n_timesteps: !!float 1e5
+  policy: MlpPolicy
+  n_steps: 2048
+  gamma: 0.99
+  gae_lambda: 0.95
+Swimmer-v5:
+  n_envs: 1
+  n_timesteps: !!float 3e5
+  policy: MlpPolicy
+  n_steps: 2048
+  gamma: 0.9999
+  gae_lambda: 0.95

@@ -1,0 +1,24 @@
+# rl-zoo hyperparameters of TRCMAES (sb3_policysearch): python -m sb3_policysearch.train --algo trcmaes --env ENV
+# Library defaults otherwise; results of every entry: docs/zoo.md (benchmarks/zoo_configs.py).
+InvertedPendulum-v5:
+  n_envs: 8
+  n_timesteps: !!float 3e4
+  policy: LinearPolicy
+Pendulum-v1:
+  n_envs: 8
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[8])"
+  sigma: 0.5
+Swimmer-v5:
+  n_envs: 8
+  n_timesteps: !!float 3e5
+  policy: LinearPolicy
+Reacher-v5:
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  policy: LinearPolicy
+FetchReachDense-v4:
+  n_envs: 8
+  n_timesteps: !!float 3e4
+  policy: GoalErrorPolicy
