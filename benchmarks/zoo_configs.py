@@ -12,6 +12,7 @@ env seeded ``10_000 + S``. Writes ``results/zoo_configs.{json,md,png}``; docs/zo
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import multiprocessing as mp
 import os
@@ -59,6 +60,27 @@ def evaluate(model: Any, env_id: str, seed: int, n_episodes: int = 10) -> tuple[
     return float(np.mean(returns)), (float(np.mean(successes)) if successes else None)
 
 
+def training_curve(run_folder: pathlib.Path, budget: int, points: int = 20) -> list[list[float]]:
+    """Mean training-episode return in ``points`` equal windows of env steps, from the run's monitor files."""
+    episodes = []
+    for path in run_folder.glob("*.monitor.csv"):
+        rows = np.atleast_2d(np.loadtxt(path, delimiter=",", skiprows=2))  # r, l, t
+        if rows.size:
+            episodes.append(rows[:, :3])
+    if not episodes:
+        return []
+    data = np.concatenate(episodes)
+    data = data[np.argsort(data[:, 2], kind="stable")]
+    steps = np.cumsum(data[:, 1])
+    edges = np.linspace(0, max(budget, steps[-1]), points + 1)
+    curve = []
+    for lo, hi in itertools.pairwise(edges):
+        sel = (steps > lo) & (steps <= hi)
+        if sel.any():
+            curve.append([float(hi), float(data[sel, 0].mean())])
+    return curve
+
+
 def run(job: tuple[str, str, int, int]) -> dict[str, Any]:
     algo, env_id, budget, seed = job
     from sb3_policysearch.hub import load_checkpoint
@@ -68,11 +90,13 @@ def run(job: tuple[str, str, int, int]) -> dict[str, Any]:
         start = time.perf_counter()
         main(["--algo", algo, "--env", env_id, "--seed", str(seed), "-f", folder, "--eval-freq", "-1", "--verbose=0"])
         elapsed = time.perf_counter() - start
-        model = load_checkpoint(pathlib.Path(folder) / algo / f"{env_id}_1" / f"{env_id}.zip")
+        run_folder = pathlib.Path(folder) / algo / f"{env_id}_1"
+        model = load_checkpoint(run_folder / f"{env_id}.zip")
         mean, success = evaluate(model, env_id, 10_000 + seed)
+        curve = training_curve(run_folder, budget)
     print(f"{algo} {env_id} seed {seed}: {mean:.1f} ({elapsed:.0f}s)", flush=True)
     row = {"algo": algo, "env": env_id, "seed": seed, "budget": budget, "return": mean, "success": success}
-    return {**row, "s": elapsed}
+    return {**row, "s": elapsed, "curve": curve}
 
 
 def fmt(values: list[float], digits: int = 1) -> str:
@@ -107,6 +131,12 @@ def write(rows: list[dict[str, Any]], stem: str, command: str) -> None:
         "(mean) policy on a fresh env; success = FetchReach's is_success at episode end."
     )
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    # per algorithm: its rows, for the algorithm's docs page
+    (RESULTS / stem).mkdir(exist_ok=True)
+    for algo in algos:
+        own = [line for line in lines[2:] if line.startswith(f"| {algo} |")]
+        note = f"`zoo_configs/{algo}.yml` through `python -m sb3_policysearch.train`, {n_seeds} seeds (`{command}`)."
+        (RESULTS / stem / f"{algo}.md").write_text("\n".join([*lines[:2], *own, "", note]) + "\n")
     try:
         import matplotlib
 
@@ -126,6 +156,25 @@ def write(rows: list[dict[str, Any]], stem: str, command: str) -> None:
         ax.set_ylabel("eval return")
     fig.tight_layout()
     fig.savefig(RESULTS / f"{stem}.png", dpi=80)
+    plt.close(fig)
+    # one figure per algorithm: training-episode return against env steps, per env and seed
+    (RESULTS / stem).mkdir(exist_ok=True)
+    for algo in algos:
+        algo_envs = [e for e in envs if any(r["algo"] == algo and r["env"] == e for r in rows)]
+        fig, axes = plt.subplots(1, len(algo_envs), figsize=(3.6 * len(algo_envs), 3.2), squeeze=False)
+        for ax, env_id in zip(axes[0], algo_envs, strict=True):
+            for r in (r for r in rows if r["algo"] == algo and r["env"] == env_id):
+                if r["curve"]:
+                    x, y = np.asarray(r["curve"]).T
+                    ax.plot(x, y, alpha=0.8, label=f"seed {r['seed']}: eval {r['return']:.1f}")
+            ax.set_title(env_id, fontsize=9)
+            ax.set_xlabel("env steps")
+            ax.legend(fontsize=7)
+        axes[0][0].set_ylabel("training episode return")
+        fig.suptitle(f"{algo}: zoo_configs/{algo}.yml", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(RESULTS / stem / f"{algo}.png", dpi=70)
+        plt.close(fig)
 
 
 def main() -> None:
@@ -135,7 +184,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--stem", default="zoo_configs")
+    parser.add_argument("--render", action="store_true", help="only rewrite the tables and plots from the JSON")
     args = parser.parse_args()
+    if args.render:
+        rows = json.loads((RESULTS / f"{args.stem}.json").read_text())
+        write(rows, args.stem, "OMP_NUM_THREADS=1 python benchmarks/zoo_configs.py")
+        return
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     selected = entries([a for a in args.algos.split(",") if a], [e for e in args.envs.split(",") if e])
     jobs = [(a, e, b, s) for a, e, b in selected for s in range(args.seeds)]

@@ -23,6 +23,7 @@ import warnings
 import zipfile
 from typing import Any
 
+import torch as th
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -31,11 +32,12 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_policysearch.common.safe_state import STATE_ENTRY, decode, encode, read_state_entry
+from sb3_policysearch.common.safe_state import STATE_ENTRY, decode, encode, read_state_entry, shadows_class_member
 from sb3_policysearch.registry import get_algorithm
 
 __all__ = [
     "UnsafeCheckpointError",
+    "env_name",
     "fetch_file",
     "load_checkpoint",
     "load_from_hub",
@@ -45,6 +47,10 @@ __all__ = [
     "push_to_hub",
     "read_plain_yaml",
 ]
+
+
+#: attributes SB3's constructor sets only when it is given an env
+_ENV_ATTRIBUTES = frozenset({"observation_space", "action_space", "n_envs"})
 
 
 class UnsafeCheckpointError(ValueError):
@@ -143,10 +149,10 @@ def load_checkpoint(
         return cls.load(path, env=env, device=device, custom_objects=custom_objects, force_reset=force_reset, **kwargs)
 
     try:
-        data = {k: v for k, v in decode(document["attributes"]).items() if k not in custom_objects}
-    except (KeyError, TypeError, ValueError, AttributeError, ImportError) as exc:
+        attributes = document["attributes"]
+        data = {k: decode(v) for k, v in attributes.items() if k not in custom_objects}
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ValueError(f"{path}: the checkpoint's state cannot be read ({exc})") from exc
-    data.update(custom_objects)
     try:
         _, params, pytorch_variables = load_from_zip_file(path, load_data=False, device=device)
     except Exception as exc:  # torch's weights_only unpickler refuses anything but tensors and containers
@@ -154,12 +160,16 @@ def load_checkpoint(
     finally:
         if not isinstance(path, (str, pathlib.Path)):
             path.seek(0)
-    return _build(cls, data, params, pytorch_variables, env, device, force_reset, kwargs)
+    try:
+        return _build(cls, data, custom_objects, params, pytorch_variables, env, device, force_reset, kwargs)
+    except (AttributeError, TypeError, KeyError, IndexError, AssertionError) as exc:
+        raise ValueError(f"{path}: the checkpoint's state does not describe a {cls.__name__} model ({exc!r})") from exc
 
 
 def _build(
     cls: type[BaseAlgorithm],
     data: dict[str, Any],
+    custom_objects: dict[str, Any],
     params: dict[str, Any],
     pytorch_variables: dict[str, Any] | None,
     env: GymEnv | None,
@@ -167,12 +177,19 @@ def _build(
     force_reset: bool,
     kwargs: dict[str, Any],
 ) -> BaseAlgorithm:
-    """SB3's ``load`` procedure on decoded attributes (construct without setup, update, setup, set weights)."""
+    """SB3's ``load`` procedure on decoded attributes (construct without setup, update, setup, set weights).
+
+    Attributes read from the file must be instance attributes that the constructor sets (so that a file cannot
+    replace a method); ``custom_objects`` and ``kwargs`` come from the caller and are not restricted.
+    """
+    data = {**data, **custom_objects}
     policy_class = data.get("policy_class")
     if not (isinstance(policy_class, type) and issubclass(policy_class, BasePolicy)):
         raise ValueError(f"the checkpoint's policy_class {policy_class!r} is not an SB3 policy class")
     if "observation_space" not in data or "action_space" not in data:
         raise ValueError("the checkpoint has no observation_space/action_space")
+    if not isinstance(data.get("policy_kwargs", {}), dict):
+        raise ValueError(f"the checkpoint's policy_kwargs {data.get('policy_kwargs')!r} is not a dict")
     data.get("policy_kwargs", {}).pop("device", None)
     if env is not None:
         env = cls._wrap_env(env, data.get("verbose", 0))
@@ -181,6 +198,10 @@ def _build(
             data["_last_obs"] = None
         data["n_envs"] = env.num_envs
     model = cls(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
+    constructed = set(vars(model)) | _ENV_ATTRIBUTES
+    for name in data:
+        if name not in custom_objects and (name not in constructed or shadows_class_member(type(model), name)):
+            raise ValueError(f"the checkpoint sets {name!r}, which is not an attribute of a {cls.__name__} model")
     model.__dict__.update(data)
     model.__dict__.update(kwargs)
     model._setup_model()
@@ -190,8 +211,12 @@ def _build(
         raise ValueError(f"the checkpoint's weights do not fit the model its state describes: {exc}") from exc
     if pytorch_variables is not None:
         for name, variable in pytorch_variables.items():
-            if variable is not None:  # as SB3's load: the variables by name
-                recursive_setattr(model, f"{name}.data", variable.data)
+            if variable is None:  # as SB3's load: the variables by name
+                continue
+            target = getattr(model, name.split(".")[0], None)
+            if not (isinstance(variable, th.Tensor) and isinstance(target, th.Tensor)):
+                raise ValueError(f"the checkpoint's pytorch variable {name!r} does not fit the model")
+            recursive_setattr(model, f"{name}.data", variable.data)
     if getattr(model, "use_sde", False):
         model.policy.reset_noise()  # type: ignore[operator]
     return model
@@ -210,15 +235,24 @@ VEC_NORMALIZE_JSON = "vec_normalize.json"
 VEC_NORMALIZE_PICKLE = "vec_normalize.pkl"  # rl-zoo's; written for rl_zoo3, never read here
 
 
+def env_name(env_id: str) -> str:
+    """rl-zoo's name of an env in paths (huggingface_sb3's ``EnvironmentName``): slashes become dashes, a
+    ``module:`` prefix is dropped.
+
+    :param env_id: Gymnasium id, e.g. ``"ale_py:ALE/Pong-v5"``.
+    :return: e.g. ``"ALE-Pong-v5"``.
+    """
+    return env_id.replace("/", "-").split(":")[-1]
+
+
 def model_name(algo: str, env_id: str) -> str:
-    """The repository's model name, ``{algo}-{env}`` (huggingface_sb3's ``ModelName``: slashes become dashes).
+    """The repository's model name, ``{algo}-{env}`` (huggingface_sb3's ``ModelName``).
 
     :param algo: zoo key.
     :param env_id: Gymnasium id.
     :return: e.g. ``"cem-InvertedPendulum-v5"``.
     """
-    env = env_id.replace("/", "-")
-    return f"{algo}-{env.split(':')[-1]}"
+    return f"{algo}-{env_name(env_id)}"
 
 
 class _PlainLoader(yaml.SafeLoader):
@@ -245,6 +279,8 @@ def read_plain_yaml(path: str | pathlib.Path) -> Any:
         return yaml.load(pathlib.Path(path).read_text(), Loader=_PlainLoader)
     except yaml.constructor.ConstructorError as exc:
         raise ValueError(f"{path} holds a python object ({exc.problem}); only plain YAML is read") from exc
+    except (yaml.YAMLError, AssertionError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path} is not a valid rl-zoo YAML file ({exc})") from exc
 
 
 def _vec_normalize_state(vec_normalize: VecNormalize) -> dict[str, Any]:
@@ -397,7 +433,7 @@ def package_to_hub(
     args: Any = {}
     if log_path is not None:
         run = pathlib.Path(log_path)
-        params = run / env_id.replace("/", "-")
+        params = run / env_name(env_id)
         if (params / CONFIG_FILE).is_file():
             config = read_plain_yaml(params / CONFIG_FILE)
         if (params / ARGS_FILE).is_file():
@@ -405,14 +441,27 @@ def package_to_hub(
         with zipfile.ZipFile(out / METRICS_FILE, "w") as archive:
             for item in sorted(run.glob("*.csv")) + sorted(run.glob("evaluations.npz")):
                 archive.write(item, arcname=item.name)
+    if not isinstance(args, dict):
+        args = {}
+    args.setdefault("env_kwargs", None)  # rl_zoo3's enjoy reads this key
     if env_kwargs is None:
-        env_kwargs = (args.get("env_kwargs") if isinstance(args, dict) else None) or {}
+        env_kwargs = args["env_kwargs"] or {}
     (out / CONFIG_FILE).write_text(yaml.safe_dump(config))
     (out / ARGS_FILE).write_text(yaml.safe_dump(args))
     (out / ENV_KWARGS_FILE).write_text(yaml.safe_dump(env_kwargs))
 
     eval_env: VecEnv = make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs)
     normalize = model.get_vec_normalize_env()
+    if (
+        normalize is None
+        and log_path is not None
+        and (pathlib.Path(log_path) / env_name(env_id) / "vecnormalize.pkl").is_file()
+    ):
+        warnings.warn(
+            f"the run {log_path} normalised observations, but the model has no VecNormalize env: load it with "
+            "env=VecNormalize.load(...) first, or the packaged model is evaluated and shared without its statistics",
+            stacklevel=2,
+        )
     if normalize is not None:
         (out / VEC_NORMALIZE_JSON).write_text(json.dumps(_vec_normalize_state(normalize)))
         normalize.save(str(out / VEC_NORMALIZE_PICKLE))

@@ -17,7 +17,6 @@ import argparse
 import ast
 import os
 import pathlib
-import shutil
 import zipfile
 from typing import Any
 
@@ -36,9 +35,28 @@ from sb3_policysearch.hub import (
     model_name,
     read_plain_yaml,
 )
+from sb3_policysearch.hub import env_name as hub_env_name
 
-#: packages whose wrappers and callbacks a downloaded config may name
-WRAPPER_PACKAGES = ("gymnasium", "stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3_policysearch")
+#: wrappers a downloaded config may name (rl_zoo3 instantiates them with the config's arguments): ones that only
+#: transform observations, actions or time, and write no files
+SAFE_WRAPPERS = frozenset(
+    {
+        "gymnasium.wrappers.TimeLimit",
+        "gymnasium.wrappers.ClipAction",
+        "gymnasium.wrappers.RescaleAction",
+        "gymnasium.wrappers.FlattenObservation",
+        "gymnasium.wrappers.FrameStackObservation",
+        "gymnasium.wrappers.GrayscaleObservation",
+        "gymnasium.wrappers.ResizeObservation",
+        "stable_baselines3.common.atari_wrappers.AtariWrapper",
+        "rl_zoo3.wrappers.TimeFeatureWrapper",
+        "rl_zoo3.wrappers.FrameSkip",
+        "rl_zoo3.wrappers.HistoryWrapper",
+        "rl_zoo3.wrappers.DelayedRewardWrapper",
+        "stable_baselines3.common.vec_env.VecFrameStack",
+        "stable_baselines3.common.vec_env.VecTransposeImage",
+    }
+)
 
 
 def _literal_dict(text: str, key: str) -> dict[str, Any]:
@@ -56,11 +74,15 @@ def _literal_dict(text: str, key: str) -> dict[str, Any]:
 
 
 def _check_names(value: Any, key: str) -> None:
-    names = [value] if isinstance(value, str) else list(value) if isinstance(value, (list, dict)) else []
-    for item in names:
-        name = next(iter(item)) if isinstance(item, dict) else item
-        if not any(str(name) == p or str(name).startswith(p + ".") for p in WRAPPER_PACKAGES):
-            raise ValueError(f"the config's {key} names {name!r}, outside {', '.join(WRAPPER_PACKAGES)}")
+    items = [value] if isinstance(value, (str, dict)) else list(value) if isinstance(value, list) else [value]
+    for item in items:
+        names = list(item) if isinstance(item, dict) else [item]
+        for name in names:
+            if name not in SAFE_WRAPPERS:
+                raise ValueError(
+                    f"the config's {key} names {name!r}, which is not one of the wrappers a downloaded config may use "
+                    f"({', '.join(sorted(SAFE_WRAPPERS))}); pass --trust-remote-code if you trust the repository"
+                )
 
 
 def sanitize_config(config: Any) -> dict[str, Any]:
@@ -68,19 +90,26 @@ def sanitize_config(config: Any) -> dict[str, Any]:
 
     :param config: the data read by :func:`sb3_policysearch.hub.read_plain_yaml`.
     :return: the config, with ``normalize`` as a dict.
-    :raises ValueError: for a ``normalize`` that is not a dict of literals or a wrapper from an unknown package.
+    :raises ValueError: for a ``normalize`` that is not a dict of literals, or a wrapper or callback that is not
+        in :data:`SAFE_WRAPPERS`.
     """
     config = dict(config or {})
     if isinstance(config.get("normalize"), str):
         config["normalize"] = _literal_dict(config["normalize"], "normalize")
     for key in ("env_wrapper", "vec_env_wrapper", "callback"):
-        if key in config:
+        if config.get(key) is not None:
             _check_names(config[key], key)
     return config
 
 
 def download(
-    algo: str, env_id: str, organization: str, folder: str, repo_name: str | None = None, exp_id: int = 0
+    algo: str,
+    env_id: str,
+    organization: str,
+    folder: str,
+    repo_name: str | None = None,
+    exp_id: int = 0,
+    trust_remote_code: bool = False,
 ) -> pathlib.Path:
     """Download ``organization/{algo}-{env}`` into ``folder/algo/{env}_{n}`` (rl-zoo layout), checked.
 
@@ -90,6 +119,7 @@ def download(
     :param folder: the log folder.
     :param repo_name: default ``{algo}-{env}``.
     :param exp_id: run number (0: the next free one).
+    :param trust_remote_code: load a checkpoint that needs unpickling, and skip the checks of the config.
     :return: the run folder.
     """
     from rl_zoo3.utils import get_latest_run_id
@@ -100,18 +130,20 @@ def download(
     repo = str(local) if local.is_dir() else f"{organization}/{name}"
     checkpoint = fetch_file(repo, f"{name}.zip", None, None)
     assert checkpoint is not None
-    load_checkpoint(checkpoint, algo=algo)  # refuses what would need unpickling
-    env_name = env_id.replace("/", "-")
+    model = load_checkpoint(checkpoint, algo=algo, trust_remote_code=trust_remote_code)
+    env_name = hub_env_name(env_id)
     exp_id = exp_id or get_latest_run_id(os.path.join(folder, algo), env_name) + 1
     run = pathlib.Path(folder) / algo / f"{env_name}_{exp_id}"
     params = run / env_name
     params.mkdir(parents=True, exist_ok=False)
-    shutil.copyfile(checkpoint, run / f"{env_name}.zip")
+    model.save(run / f"{env_name}.zip")  # written anew: the downloaded zip's pickled entries are not copied
     for filename in (CONFIG_FILE, ARGS_FILE, ENV_KWARGS_FILE):
         path = fetch_file(repo, filename, None, None, required=filename == CONFIG_FILE)
         data = read_plain_yaml(path) if path is not None else {}
-        if filename == CONFIG_FILE:
+        if filename == CONFIG_FILE and not trust_remote_code:
             data = sanitize_config(data)
+        if filename == ARGS_FILE:
+            data = {**(data if isinstance(data, dict) else {}), "env_kwargs": (data or {}).get("env_kwargs")}
         (params / filename).write_text(yaml.safe_dump(data))
     stats = fetch_file(repo, VEC_NORMALIZE_JSON, None, None, required=False)
     if stats is not None:
@@ -139,9 +171,12 @@ def main(argv: list[str] | None = None) -> pathlib.Path:
     parser.add_argument("-f", "--folder", default="logs")
     parser.add_argument("-name", "--repo-name", default=None)
     parser.add_argument("--exp-id", type=int, default=0, help="run number (0: the next free one)")
+    parser.add_argument("--trust-remote-code", action="store_true", help="allow unpickling and unchecked configs")
     args = parser.parse_args(argv)
     ensure_registered(args.env)
-    run = download(args.algo, args.env, args.organization, args.folder, args.repo_name, args.exp_id)
+    run = download(
+        args.algo, args.env, args.organization, args.folder, args.repo_name, args.exp_id, args.trust_remote_code
+    )
     print(f"Saved to {run}")
     return run
 

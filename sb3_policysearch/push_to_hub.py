@@ -15,6 +15,7 @@ import os
 import pathlib
 
 from sb3_policysearch.envs import ensure_registered
+from sb3_policysearch.hub import env_name as hub_env_name
 from sb3_policysearch.hub import load_checkpoint, model_name, package_to_hub, push_to_hub
 
 
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> pathlib.Path:
 
     from rl_zoo3.utils import get_latest_run_id
 
-    env_name = args.env.replace("/", "-")
+    env_name = hub_env_name(args.env)
     algo_folder = os.path.join(args.folder, args.algo)
     exp_id = args.exp_id or get_latest_run_id(algo_folder, env_name)
     run = pathlib.Path(algo_folder) / f"{env_name}_{exp_id}"

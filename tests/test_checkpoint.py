@@ -234,3 +234,56 @@ def test_sb3_checkpoints_need_trust(tmp_path):
     loaded = load_checkpoint(tmp_path / "ppo.zip", algo=PPO, trust_remote_code=True)
     obs = np.zeros((1, 3), dtype=np.float32)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], ppo.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize(
+    "blob, message",
+    [
+        ({"__t__": "class", "name": "sb3_policysearch.hub:shutil.rmtree"}, "not a class"),  # through a module
+        ({"__t__": "class", "name": "torch.nn:ReLU"}, "re-export"),
+        ({"__t__": "class", "name": "stable_baselines3.common.buffers:RolloutBuffer"}, "not a torch module"),
+        ({"__t__": "class", "name": "torch.utils.model_dump.__main__:X"}, "not imported"),
+        (
+            {
+                "__t__": "object",
+                "type": "sb3_policysearch.common.normalization:ObsNormalizer",
+                "attributes": {"normalize": 1},
+            },
+            "not a plain instance attribute",
+        ),
+    ],
+)
+def test_decode_imports_nothing_and_shadows_no_method(blob, message):
+    import sys
+
+    with pytest.raises(ValueError, match=message):
+        decode(blob)
+    assert "torch.utils.model_dump.__main__" not in sys.modules
+
+
+def test_state_entry_cannot_replace_a_method(tmp_path):
+    model = _train("cem")
+    model.save(tmp_path / "honest.zip")
+    with zipfile.ZipFile(tmp_path / "honest.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    document["attributes"]["set_random_seed"] = 1
+    _rewrite(tmp_path / "honest.zip", tmp_path / "bad.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match="'set_random_seed', which is not an attribute"):
+        load_checkpoint(tmp_path / "bad.zip", env=make_vec_env("Pendulum-v1", n_envs=2))
+
+
+def test_types_are_kept_or_refused_never_converted():
+    from collections import OrderedDict, defaultdict, namedtuple
+
+    from sb3_policysearch.common.safe_state import UnencodableError
+
+    ordered = OrderedDict([("b", np.ones(2)), ("a", 1)])
+    back = decode(json.loads(json.dumps(encode(ordered))))
+    assert type(back) is OrderedDict and list(back) == ["b", "a"]
+    for value in (defaultdict(list), namedtuple("P", "x")(1), np.ma.masked_array([1.0], mask=[True])):
+        with pytest.raises(UnencodableError):
+            encode(value)
+    assert decode(json.loads(json.dumps(encode([float("inf"), -float("inf")]), allow_nan=False))) == [
+        float("inf"),
+        -float("inf"),
+    ]

@@ -206,9 +206,14 @@ def test_downloaded_configs_are_checked(tmp_path):
     assert not marker.exists()
     with pytest.raises(ValueError, match="not a dict of literals"):
         sanitize_config({"normalize": "__import__('os').system('true')"})
-    with pytest.raises(ValueError, match="outside"):
+    with pytest.raises(ValueError, match="not one of the wrappers"):
         sanitize_config({"env_wrapper": ["os.system"]})
-    ok = sanitize_config({"normalize": "dict(norm_obs=True, norm_reward=False)", "env_wrapper": "gymnasium.Wrapper"})
+    with pytest.raises(ValueError, match="not one of the wrappers"):  # writes files where the config says
+        sanitize_config({"env_wrapper": [{"stable_baselines3.common.monitor.Monitor": {"filename": str(marker)}}]})
+    wrapper = "gymnasium.wrappers.TimeLimit"
+    ok = sanitize_config(
+        {"normalize": "dict(norm_obs=True, norm_reward=False)", "env_wrapper": {wrapper: {"max_episode_steps": 5}}}
+    )
     assert ok["normalize"] == {"norm_obs": True, "norm_reward": False}
 
 
@@ -240,3 +245,20 @@ def test_push_to_hub_uploads_the_folder(tmp_path, monkeypatch):
 def test_load_from_hub_names_a_missing_model(tmp_path):
     with pytest.raises(FileNotFoundError, match="is not in the folder"):
         hub.load_from_hub(str(tmp_path))
+
+
+def test_download_writes_the_model_anew(tmp_path):
+    from sb3_policysearch import CEM
+    from tests.test_checkpoint import _crafted_data, _rewrite
+
+    env = make_vec_env(ENV, n_envs=2, seed=0)
+    CEM("LinearPolicy", env, seed=0).learn(500).save(tmp_path / "honest.zip")
+    repo = tmp_path / "org" / f"cem-{ENV}"
+    repo.mkdir(parents=True)
+    marker = tmp_path / "pwned"
+    _rewrite(tmp_path / "honest.zip", repo / f"cem-{ENV}.zip", {"data": _crafted_data(tmp_path / "honest.zip", marker)})
+    (repo / "config.yml").write_text("policy: LinearPolicy\n")
+    run = download("cem", ENV, str(tmp_path / "org"), str(tmp_path / "logs"))
+    CEM.load(run / f"{ENV}.zip")  # SB3's unpickling load, as rl_zoo3's enjoy would: the payload is gone
+    assert not marker.exists()
+    assert yaml.safe_load((run / ENV / "args.yml").read_text()) == {"env_kwargs": None}

@@ -11,7 +11,11 @@ zip runs arbitrary code under ``PPO.load``. The algorithms of this package write
 - the fixed list :data:`SAFE_OBJECT_TYPES` (schedules, running statistics), rebuilt from their attributes;
 - numpy arrays of numeric dtypes, numpy bit generators, Gymnasium spaces.
 
-What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"`` field, so that
+Nothing is imported to decode: classes are looked up in modules already imported, by their own module and
+qualified name, and must be torch modules, optimizers or spaces; attribute names may not shadow what a class
+defines. Types are kept exactly (a ``defaultdict`` or a named tuple is not silently made a dict or a tuple: it
+has no encoding). What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"``
+field, so that
 :func:`sb3_policysearch.hub.load_checkpoint` can name it instead of guessing. The weights stay in SB3's ``.pth``
 entries, which SB3 itself reads with ``torch.load(weights_only=True)``.
 """
@@ -21,9 +25,11 @@ from __future__ import annotations
 import base64
 import collections
 import importlib
+import inspect
 import io
 import json
 import pathlib
+import sys
 import zipfile
 from typing import Any
 
@@ -42,6 +48,7 @@ __all__ = [
     "encode",
     "read_state_entry",
     "save_with_state",
+    "shadows_class_member",
 ]
 
 #: name of the zip entry holding the JSON state
@@ -78,23 +85,76 @@ def _safe_module(module: str) -> bool:
     return any(module == m or module.startswith(m + ".") for m in SAFE_CLASS_MODULES)
 
 
-def _import_class(name: str, allowed: tuple[str, ...] | None = None) -> type:
-    """The class ``module:qualname``, imported only from the allowed modules (or the exact names ``allowed``)."""
-    module, _, qualname = name.partition(":")
-    if allowed is not None:
-        if name not in allowed:
-            raise ValueError(f"the checkpoint names {name!r}, which is not one of the objects it may hold")
-    elif not _safe_module(module):
+def _resolve(name: str) -> type:
+    """The class ``module:qualname`` from an already imported module, by its own module and qualified name.
+
+    Nothing is imported (importing a module runs it) and no re-export is followed: the class found must report
+    exactly this module and qualified name, reached through classes only.
+    """
+    module_name, _, qualname = name.partition(":")
+    module = sys.modules.get(module_name)
+    if module is None:
+        raise ValueError(
+            f"the checkpoint names {name!r} from the module {module_name!r}, which is not imported; import it "
+            "yourself if you trust it, or pass the value with custom_objects={...}"
+        )
+    obj: Any = module
+    for part in qualname.split("."):
+        obj = getattr(obj, part, None)
+        if not isinstance(obj, type):
+            raise ValueError(f"the checkpoint names {name!r}, which is not a class of {module_name}")
+    if obj.__module__ != module_name or obj.__qualname__ != qualname:
+        raise ValueError(f"the checkpoint names {name!r}, which is a re-export of {_qualified(obj)}")
+    return obj
+
+
+def _import_class(name: str) -> type:
+    """A class a checkpoint may hold as a value: from :data:`SAFE_CLASS_MODULES`, and a torch module (policies,
+    activations, features extractors) or optimizer, so that what SB3 later instantiates is one of those."""
+    import torch as th
+
+    module = name.partition(":")[0]
+    if not _safe_module(module):
         raise ValueError(
             f"the checkpoint names the class {name!r} from outside {', '.join(SAFE_CLASS_MODULES)}; "
             "pass it with custom_objects={...} if you trust it"
         )
-    obj: Any = importlib.import_module(module)
-    for part in qualname.split("."):
-        obj = getattr(obj, part)
-    if not isinstance(obj, type):
-        raise ValueError(f"the checkpoint names {name!r}, which is not a class")
-    return obj
+    cls = _resolve(name)
+    if not issubclass(cls, (th.nn.Module, th.optim.Optimizer, spaces.Space)):
+        raise ValueError(f"the checkpoint names {name!r}, which is not a torch module, optimizer or space class")
+    return cls
+
+
+def _object_type(name: str) -> type:
+    """One of :data:`SAFE_OBJECT_TYPES` (its module imported: the list is fixed, not read from the file)."""
+    if name not in SAFE_OBJECT_TYPES:
+        raise ValueError(f"the checkpoint names {name!r}, which is not one of the objects it may hold")
+    importlib.import_module(name.partition(":")[0])
+    return _resolve(name)
+
+
+def shadows_class_member(owner: type, name: Any) -> bool:
+    """Whether setting the instance attribute ``name`` would hide a method, property or class of ``owner`` (plain
+    class-level defaults, e.g. a ``bool``, may be shadowed).
+
+    :param owner: the class.
+    :param name: the attribute name read from a file.
+    :return: True when it is not a plain identifier or names a callable or descriptor of the class.
+    """
+    if not (isinstance(name, str) and name.isidentifier()) or name.startswith("__"):
+        return True
+    try:
+        member = inspect.getattr_static(owner, name)
+    except AttributeError:
+        return False
+    return callable(member) or hasattr(member, "__get__")
+
+
+def _check_attribute_names(owner: type, names: Any, where: str) -> None:
+    """Attribute names read from a file may not shadow what the class defines (methods, properties)."""
+    for attribute in names:
+        if shadows_class_member(owner, attribute):
+            raise ValueError(f"the checkpoint sets {attribute!r} on {where}, which is not a plain instance attribute")
 
 
 def _encode_array(value: np.ndarray) -> dict[str, Any]:
@@ -110,17 +170,19 @@ def _encode_array(value: np.ndarray) -> dict[str, Any]:
 
 
 def _encode_space(space: spaces.Space) -> dict[str, Any]:
-    if isinstance(space, spaces.Box):
+    if type(space) is spaces.Box:
         return {_TAG: "Box", "low": _encode_array(space.low), "high": _encode_array(space.high)}
-    if isinstance(space, spaces.Discrete):
+    if type(space) is spaces.Discrete:
         return {_TAG: "Discrete", "n": int(space.n), "start": int(space.start)}
-    if isinstance(space, spaces.MultiDiscrete):
+    if type(space) is spaces.MultiDiscrete:
         return {_TAG: "MultiDiscrete", "nvec": _encode_array(space.nvec), "start": _encode_array(space.start)}
-    if isinstance(space, spaces.MultiBinary):
+    if type(space) is spaces.MultiBinary:
         return {_TAG: "MultiBinary", "n": encode(space.n)}
-    if isinstance(space, spaces.Dict):
+    if type(space) is spaces.Dict:
+        if not all(isinstance(k, str) for k in space.spaces):
+            raise UnencodableError(f"Dict space with non-str keys {list(space.spaces)}")
         return {_TAG: "Dict", "spaces": [[k, _encode_space(s)] for k, s in space.spaces.items()]}
-    if isinstance(space, spaces.Tuple):
+    if type(space) is spaces.Tuple:
         return {_TAG: "Tuple", "spaces": [_encode_space(s) for s in space.spaces]}
     raise UnencodableError(f"space {type(space).__name__}")
 
@@ -134,34 +196,39 @@ def encode(value: Any) -> Any:
     :return: the encoding.
     :raises UnencodableError: for anything else.
     """
-    if value is None or isinstance(value, (bool, str)):
+    if value is None or type(value) in (bool, str, int):
         return value
-    if isinstance(value, (int, float)) and not isinstance(value, np.generic):
-        return value
-    if isinstance(value, np.ndarray):
+    if type(value) is float:
+        return value if np.isfinite(value) else {_TAG: "float", "value": repr(value)}  # strict JSON: no Infinity
+    if type(value) is np.ndarray:
         return _encode_array(value)
-    if isinstance(value, np.generic):
+    if isinstance(value, np.generic) and type(value).__module__ == "numpy":
         return {_TAG: "scalar", "array": _encode_array(np.asarray(value))}
-    if isinstance(value, list):
+    if type(value) is list:
         return [encode(v) for v in value]
-    if isinstance(value, tuple):
+    if type(value) is tuple:
         return {_TAG: "tuple", "items": [encode(v) for v in value]}
-    if isinstance(value, collections.deque):
+    if type(value) is collections.deque:
         return {_TAG: "deque", "items": [encode(v) for v in value], "maxlen": value.maxlen}
-    if isinstance(value, dict):
+    if type(value) is collections.OrderedDict:  # VecEnvs return Dict observations as OrderedDicts
+        return {_TAG: "odict", "items": [[encode(k), encode(v)] for k, v in value.items()]}
+    if type(value) is dict:
         if all(isinstance(k, str) for k in value) and _TAG not in value:
             return {k: encode(v) for k, v in value.items()}
         return {_TAG: "dict", "items": [[encode(k), encode(v)] for k, v in value.items()]}
-    if isinstance(value, np.random.Generator):
+    if type(value) is np.random.Generator:
         bit_generator = value.bit_generator
         name = type(bit_generator).__name__
         if name not in _BIT_GENERATORS:
             raise UnencodableError(f"bit generator {name}")
         return {_TAG: "generator", "bit_generator": name, "state": encode(bit_generator.state)}
     if isinstance(value, spaces.Space):
-        return _encode_space(value)
+        return _encode_space(value)  # (a space's sampling RNG is not kept: SB3 reseeds spaces from ``seed``)
     if isinstance(value, type):
-        if not _safe_module(value.__module__):
+        import torch as th
+
+        safe_kind = issubclass(value, (th.nn.Module, th.optim.Optimizer, spaces.Space))
+        if not (_safe_module(value.__module__) and safe_kind):
             raise UnencodableError(f"class {_qualified(value)}")
         return {_TAG: "class", "name": _qualified(value)}
     name = _qualified(type(value))
@@ -212,6 +279,10 @@ def decode(blob: Any) -> Any:
     kind = blob.get(_TAG)
     if kind is None:
         return {k: decode(v) for k, v in blob.items()}
+    if kind == "float":
+        if blob["value"] not in ("inf", "-inf", "nan"):
+            raise ValueError(f"bad float {blob['value']!r} in the checkpoint")
+        return float(blob["value"])
     if kind == "ndarray":
         return _decode_array(blob)
     if kind == "scalar":
@@ -222,6 +293,8 @@ def decode(blob: Any) -> Any:
         return collections.deque((decode(v) for v in blob["items"]), maxlen=blob["maxlen"])
     if kind == "dict":
         return {decode(k): decode(v) for k, v in blob["items"]}
+    if kind == "odict":
+        return collections.OrderedDict((decode(k), decode(v)) for k, v in blob["items"])
     if kind == "generator":
         name = blob["bit_generator"]
         if name not in _BIT_GENERATORS:
@@ -234,9 +307,13 @@ def decode(blob: Any) -> Any:
     if kind == "class":
         return _import_class(str(blob["name"]))
     if kind == "object":
-        cls = _import_class(str(blob["type"]), allowed=SAFE_OBJECT_TYPES)
+        cls = _object_type(str(blob["type"]))
+        attributes = decode(blob["attributes"])
+        if not isinstance(attributes, dict):
+            raise ValueError(f"the checkpoint's {cls.__name__} has no attribute dict")
+        _check_attribute_names(cls, attributes, cls.__name__)
         obj: Any = object.__new__(cls)
-        obj.__dict__.update(decode(blob["attributes"]))
+        obj.__dict__.update(attributes)
         return obj
     raise ValueError(f"unknown tag {kind!r} in the checkpoint")
 
@@ -300,7 +377,7 @@ def save_with_state(model: BaseAlgorithm, path: Any, exclude: Any = None, includ
         with zipfile.ZipFile(buffer) as source, zipfile.ZipFile(file, mode="w") as target:
             for info in source.infolist():
                 target.writestr(info, source.read(info.filename))
-            target.writestr(STATE_ENTRY, json.dumps(document))
+            target.writestr(STATE_ENTRY, json.dumps(document, allow_nan=False))
     finally:
         if isinstance(path, (str, pathlib.Path)):
             file.close()

@@ -41,6 +41,7 @@ from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.common.safe_state import save_with_state
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.multiagent import ParameterSharingVecEnv
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
 
@@ -228,6 +229,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
     @staticmethod
     def _check_vec_env(env: VecEnv) -> None:
         wrapped: Any = env
+        if isinstance(env.unwrapped, ParameterSharingVecEnv):
+            raise ValueError(
+                "ParameterSharingVecEnv's slots are the agents of shared env copies, while episodic search plays one "
+                "candidate per slot and resets slots one by one: use an action-based algorithm (TRPO, NAC, GPOMDP, "
+                "REINFORCE) or SB3's for parameter sharing"
+            )
         while isinstance(wrapped, VecEnvWrapper):
             if not isinstance(wrapped, _PASSIVE_WRAPPERS):
                 raise ValueError(

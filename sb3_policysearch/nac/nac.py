@@ -103,6 +103,8 @@ class NAC(PolicyGradientAlgorithm):
         self.cg_max_steps, self.cg_damping = int(cg_max_steps), float(cg_damping)
         self.n_critic_updates, self.batch_size = int(n_critic_updates), int(batch_size)
         self.normalize_advantage, self.enac_ridge = bool(normalize_advantage), float(enac_ridge)
+        #: KL of the last update between the policies before and after it
+        self.last_kl = 0.0
         super().__init__(
             policy,
             env,

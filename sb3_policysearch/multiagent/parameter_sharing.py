@@ -1,0 +1,206 @@
+"""Parameter sharing: PettingZoo ``ParallelEnv`` copies as one SB3 ``VecEnv``, one slot per agent.
+
+Every agent of every copy is a VecEnv slot, so one SB3 policy acts for all agents (Gupta et al. 2017's parameter
+sharing) and any SB3 algorithm trains it. Unlike SuperSuit's wrapper:
+
+- ``seed`` works: ``venv.seed(s)`` seeds copy ``c``'s next reset with ``s + c`` (SB3's convention, per copy);
+- truncation is kept apart from termination: a time limit sets ``infos[i]["TimeLimit.truncated"]`` and
+  ``terminal_observation``, so algorithms bootstrap it;
+- agent death: an agent that is done while its copy plays on reports ``done`` once, then *pads* its slot (zero
+  observation, zero reward, ``infos[i]["active"] = False``, its actions ignored) until the copy resets; the
+  padding segment ends with ``done`` (truncated) at that reset, so no reward of a live episode is ever credited
+  to padding steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+__all__ = ["ParameterSharingVecEnv"]
+
+
+class ParameterSharingVecEnv(VecEnv):
+    """``n_envs`` copies of a PettingZoo ``ParallelEnv`` whose agents share one policy.
+
+    :param env_fn: builds one ``ParallelEnv`` (e.g. ``lambda: simple_spread_v3.parallel_env(continuous_actions=True)``).
+    :param n_envs: number of copies; ``num_envs = n_envs * len(possible_agents)``, ordered copy by copy, agents in
+        ``possible_agents`` order.
+    :raises ValueError: when agents have different observation or action spaces (share a policy only between
+        agents that see and act alike: pad or split them first).
+    """
+
+    def __init__(self, env_fn: Callable[[], Any], n_envs: int = 1):
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        self.envs = [env_fn() for _ in range(n_envs)]
+        first = self.envs[0]
+        self.agents: list[str] = list(first.possible_agents)
+        if not self.agents:
+            raise ValueError("the env has no agents (possible_agents is empty)")
+        obs_space = first.observation_space(self.agents[0])
+        act_space = first.action_space(self.agents[0])
+        for agent in self.agents[1:]:
+            if first.observation_space(agent) != obs_space or first.action_space(agent) != act_space:
+                raise ValueError(
+                    f"agent {agent!r} has spaces {first.observation_space(agent)} / {first.action_space(agent)}, "
+                    f"{self.agents[0]!r} {obs_space} / {act_space}: parameter sharing needs the same spaces for "
+                    "every agent"
+                )
+        if not isinstance(obs_space, spaces.Box):
+            raise ValueError(f"unsupported observation space {obs_space}: parameter sharing supports Box observations")
+        self.n_agents = len(self.agents)
+        super().__init__(n_envs * self.n_agents, obs_space, act_space)
+        self._obs = np.zeros((self.num_envs, *obs_space.shape), dtype=obs_space.dtype)
+        self._active = np.zeros(self.num_envs, dtype=bool)
+        self._actions: np.ndarray | None = None
+        self.render_mode = getattr(first, "render_mode", None)
+
+    # ------------------------------------------------------------------ helpers
+    def _slot(self, copy: int, agent_index: int) -> int:
+        return copy * self.n_agents + agent_index
+
+    def _reset_copy(self, copy: int, seed: int | None, options: dict | None) -> None:
+        obs, infos = self.envs[copy].reset(seed=seed, options=options)
+        for k, agent in enumerate(self.agents):
+            slot = self._slot(copy, k)
+            self._active[slot] = agent in obs
+            self._obs[slot] = obs[agent] if agent in obs else 0
+            self.reset_infos[slot] = dict(infos.get(agent, {}))
+
+    # ------------------------------------------------------------------ VecEnv API
+    def reset(self) -> VecEnvObs:
+        """Reset every copy (with the seeds and options set by ``seed`` / ``set_options``, then cleared).
+
+        :return: observations ``(num_envs, *obs_shape)``.
+        """
+        for copy in range(len(self.envs)):
+            slot = self._slot(copy, 0)
+            self._reset_copy(copy, self._seeds[slot], self._options[slot] or None)
+        self._reset_seeds()
+        self._reset_options()
+        return self._obs.copy()
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed the next reset: copy ``c`` with ``seed + c`` (every slot of a copy shares its seed).
+
+        :param seed: the seed (None: unseeded).
+        :return: the seed of each slot.
+        """
+        if seed is None:
+            seed = int(np.random.default_rng().integers(0, 2**31 - 1))
+        self._seeds = [seed + copy for copy in range(len(self.envs)) for _ in range(self.n_agents)]
+        return self._seeds
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions of every slot (those of inactive slots are ignored).
+
+        :param actions: ``(num_envs, *action_shape)``.
+        """
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step every copy with its live agents' actions; a copy whose agents are all done is reset.
+
+        :return: observations, rewards, dones, infos (SB3's conventions).
+        """
+        assert self._actions is not None, "step_async first"
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for copy, env in enumerate(self.envs):
+            live = {
+                agent: self._actions[self._slot(copy, k)]
+                for k, agent in enumerate(self.agents)
+                if self._active[self._slot(copy, k)]
+            }
+            obs, rew, term, trunc, info = env.step(live)
+            for k, agent in enumerate(self.agents):
+                slot = self._slot(copy, k)
+                if agent not in live:  # padding: the agent was done earlier
+                    infos[slot]["active"] = False
+                    self._obs[slot] = 0
+                    continue
+                rewards[slot] = rew.get(agent, 0.0)
+                infos[slot] = dict(info.get(agent, {}))
+                infos[slot]["active"] = True
+                ended_t, ended_tr = bool(term.get(agent, False)), bool(trunc.get(agent, False))
+                if agent in obs:
+                    self._obs[slot] = obs[agent]
+                if ended_t or ended_tr:
+                    dones[slot] = True
+                    infos[slot]["TimeLimit.truncated"] = ended_tr and not ended_t
+                    infos[slot]["terminal_observation"] = self._obs[slot].copy()
+                    self._active[slot] = False
+                    self._obs[slot] = 0
+            if not env.agents:  # the copy's episode is over: close the padding segments, then reset
+                for k in range(self.n_agents):
+                    slot = self._slot(copy, k)
+                    if not dones[slot]:  # a padding slot
+                        dones[slot] = True
+                        infos[slot]["TimeLimit.truncated"] = True
+                        infos[slot]["terminal_observation"] = np.zeros_like(self._obs[slot])
+                self._reset_copy(copy, None, None)
+        return self._obs.copy(), rewards, dones, infos
+
+    def close(self) -> None:
+        """Close every copy."""
+        for env in self.envs:
+            env.close()
+
+    def _copies(self, indices: VecEnvIndices) -> list[int]:
+        slots = self._get_indices(indices)
+        return [slot // self.n_agents for slot in slots]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """An attribute of the copy of each slot.
+
+        :param attr_name: the attribute.
+        :param indices: slots (default: all).
+        :return: one value per slot.
+        """
+        return [getattr(self.envs[c], attr_name) for c in self._copies(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set an attribute on the copies of the slots.
+
+        :param attr_name: the attribute.
+        :param value: its value.
+        :param indices: slots (default: all).
+        """
+        for c in sorted(set(self._copies(indices))):
+            setattr(self.envs[c], attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list:
+        """Call a method of the copy of each slot (once per slot).
+
+        :param method_name: the method.
+        :param method_args: its positional arguments.
+        :param indices: slots (default: all).
+        :param method_kwargs: its keyword arguments.
+        :return: one result per slot.
+        """
+        return [getattr(self.envs[c], method_name)(*method_args, **method_kwargs) for c in self._copies(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        """PettingZoo envs are not Gymnasium-wrapped.
+
+        :param wrapper_class: the wrapper.
+        :param indices: slots.
+        :return: False per slot.
+        """
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One rendered frame per copy (``render_mode="rgb_array"``).
+
+        :return: the frames.
+        """
+        return [env.render() for env in self.envs]
