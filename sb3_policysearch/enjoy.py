@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from sb3_policysearch.zoo import pop_flag, register_with_zoo, run_zoo_command
+from sb3_policysearch.zoo import pop_flag, register_env_of, register_with_zoo, run_zoo_command
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -21,6 +21,7 @@ def main(argv: list[str] | None = None) -> None:
     """
     args, trust = pop_flag(sys.argv[1:] if argv is None else list(argv), "--trust-remote-code")
     register_with_zoo(safe_load=True, trust_remote_code=trust)
+    register_env_of(args)
     from rl_zoo3.enjoy import enjoy
 
     run_zoo_command(enjoy, args)

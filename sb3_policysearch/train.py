@@ -9,17 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from sb3_policysearch.envs import ensure_registered
-from sb3_policysearch.zoo import register_with_zoo, run_zoo_command, with_default_config
-
-
-def _env_id(argv: list[str]) -> str | None:
-    for i, arg in enumerate(argv):
-        if arg == "--env" and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith("--env="):
-            return arg.split("=", 1)[1]
-    return None
+from sb3_policysearch.zoo import register_env_of, register_with_zoo, run_zoo_command, with_default_config
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -31,9 +21,7 @@ def main(argv: list[str] | None = None) -> None:
     from rl_zoo3.train import train
 
     args = with_default_config(sys.argv[1:] if argv is None else argv)
-    env_id = _env_id(args)
-    if env_id is not None:
-        ensure_registered(env_id)
+    register_env_of(args)
     run_zoo_command(train, args)
 
 

@@ -36,6 +36,10 @@ def test_contextual_example():
     assert np.isfinite(_run("contextual_reach.py", ["--steps", "800"]))
 
 
+def test_share_checkpoint_example():
+    assert np.isfinite(_run("share_checkpoint.py", ["--steps", "1000"]))
+
+
 def test_cli_knows_every_algorithm(capsys):
     expected = {n.lower() for n in sb3_policysearch.__all__ if n.isupper() and n != "ALGORITHMS"}
     assert set(ALGOS) == expected

@@ -110,6 +110,16 @@ class MixedSpaces(DyingAgents):
         return spaces.Box(-1, 1, (2 if agent == "b" else 1,), np.float32)
 
 
+def test_env_method_runs_once_per_copy():
+    venv = ParameterSharingVecEnv(DyingAgents, n_envs=2)
+    venv.reset()
+    venv.step(np.zeros((4, 1), dtype=np.float32))
+    assert venv.get_attr("t") == [1, 1, 1, 1]
+    venv.env_method("reset", indices=[0, 1, 3])  # slots 0 and 1 are copy 0, slot 3 copy 1: each copy reset once
+    venv.envs[0].step({"a": np.zeros(1), "b": np.zeros(1)})
+    assert venv.get_attr("t") == [1, 1, 0, 0]
+
+
 def test_bad_input_gets_clear_errors():
     with pytest.raises(ValueError, match="needs the same spaces"):
         ParameterSharingVecEnv(MixedSpaces)

@@ -191,10 +191,20 @@ def test_every_algorithm_has_a_config_and_a_sampler():
     for name, cls in ALGORITHMS.items():
         assert config_path(name).is_file()
         assert ALGOS[name] is cls and name in HYPERPARAMS_SAMPLER
-    args = with_default_config(["--algo", "cem", "--env", ENV])
-    assert args[-2:] == ["-conf", str(config_path("cem"))]
+    shipped = ["-conf", str(config_path("cem"))]
+    for argv in (["--algo", "cem", "--env", ENV], ["--algo=cem"], ["--al", "cem"]):
+        assert with_default_config(argv) == [*shipped, *argv]
     assert with_default_config(["--algo", "ppo", "--env", ENV]) == ["--algo", "ppo", "--env", ENV]
-    assert with_default_config(["--algo", "cem", "-conf", "x.yml"]) == ["--algo", "cem", "-conf", "x.yml"]
+    # a config the user gives comes after the shipped one, and rl_zoo3's argparse keeps the last
+    import argparse
+
+    from rl_zoo3.train import train  # noqa: F401  (its parser defines -conf/--conf-file)
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("-conf", "--conf-file")
+    parser.add_argument("--algo")
+    for mine in (["-conf", "x.yml"], ["-conf=x.yml"], ["--conf", "x.yml"], ["--conf-file=x.yml"]):
+        assert parser.parse_args(with_default_config(["--algo", "cem", *mine])).conf_file == "x.yml"
 
 
 def test_downloaded_configs_are_checked(tmp_path):

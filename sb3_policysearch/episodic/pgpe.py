@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -13,6 +14,19 @@ from sb3_policysearch.episodic.base import EpisodicAlgorithm
 from sb3_policysearch.search.utils import ReturnTransform
 
 __all__ = ["PGPE"]
+
+
+def _constant(name: str, value: float | Callable[[float], float]) -> float:
+    """A step size given as a number or as a constant schedule (what rl-zoo makes of a config's ``learning_rate``)."""
+    if not callable(value):
+        return float(value)
+    start, end = float(value(1.0)), float(value(0.0))
+    if start != end:
+        raise ValueError(
+            f"PGPE's {name} is the search distribution's step size, a number; got a schedule going from {start} to "
+            f"{end}: give a number (in an rl-zoo config: {name}: {start})"
+        )
+    return start
 
 
 class PGPE(EpisodicAlgorithm):
@@ -39,8 +53,8 @@ class PGPE(EpisodicAlgorithm):
         env: GymEnv | str | None,
         sigma: float = 0.5,
         population_size: int | None = None,
-        learning_rate: float = 1.0,
-        sigma_learning_rate: float = 0.2,
+        learning_rate: float | Callable[[float], float] = 1.0,
+        sigma_learning_rate: float | Callable[[float], float] = 0.2,
         max_log_std_change: float = 0.2,
         symmetric: bool = True,
         return_transform: ReturnTransform = "normalize",
@@ -56,8 +70,8 @@ class PGPE(EpisodicAlgorithm):
             population_size=population_size,
             init_policy=init_policy,
             search_kwargs=dict(
-                learning_rate=learning_rate,
-                sigma_learning_rate=sigma_learning_rate,
+                learning_rate=_constant("learning_rate", learning_rate),
+                sigma_learning_rate=_constant("sigma_learning_rate", sigma_learning_rate),
                 max_log_std_change=max_log_std_change,
                 symmetric=symmetric,
                 return_transform=return_transform,

@@ -132,20 +132,30 @@ class ParameterSharingVecEnv(VecEnv):
                 ended_t, ended_tr = bool(term.get(agent, False)), bool(trunc.get(agent, False))
                 if agent in obs:
                     self._obs[slot] = obs[agent]
+                elif not (ended_t or ended_tr):
+                    raise ValueError(f"the env returned no observation for the live agent {agent!r}")
                 if ended_t or ended_tr:
                     dones[slot] = True
                     infos[slot]["TimeLimit.truncated"] = ended_tr and not ended_t
                     infos[slot]["terminal_observation"] = self._obs[slot].copy()
                     self._active[slot] = False
                     self._obs[slot] = 0
-            if not env.agents:  # the copy's episode is over: close the padding segments, then reset
+            if not env.agents:  # the copy's episode is over: close the open segments, then reset
                 for k in range(self.n_agents):
                     slot = self._slot(copy, k)
-                    if not dones[slot]:  # a padding slot
+                    if not dones[slot]:  # padding, or an agent the env removed without a flag: truncated here
                         dones[slot] = True
                         infos[slot]["TimeLimit.truncated"] = True
-                        infos[slot]["terminal_observation"] = np.zeros_like(self._obs[slot])
+                        infos[slot]["terminal_observation"] = self._obs[slot].copy()
                 self._reset_copy(copy, None, None)
+                continue
+            for k, agent in enumerate(self.agents):  # an agent that joins mid-episode starts a segment of its own
+                slot = self._slot(copy, k)
+                if agent in env.agents and not self._active[slot] and not dones[slot] and agent in obs:
+                    dones[slot] = True
+                    infos[slot].update({"TimeLimit.truncated": True, "terminal_observation": self._obs[slot].copy()})
+                    self._active[slot] = True
+                    self._obs[slot] = obs[agent]
         return self._obs.copy(), rewards, dones, infos
 
     def close(self) -> None:
@@ -179,7 +189,7 @@ class ParameterSharingVecEnv(VecEnv):
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
     ) -> list:
-        """Call a method of the copy of each slot (once per slot).
+        """Call a method of the copies of the slots (once per copy).
 
         :param method_name: the method.
         :param method_args: its positional arguments.
@@ -187,7 +197,9 @@ class ParameterSharingVecEnv(VecEnv):
         :param method_kwargs: its keyword arguments.
         :return: one result per slot.
         """
-        return [getattr(self.envs[c], method_name)(*method_args, **method_kwargs) for c in self._copies(indices)]
+        copies = self._copies(indices)
+        results = {c: getattr(self.envs[c], method_name)(*method_args, **method_kwargs) for c in dict.fromkeys(copies)}
+        return [results[c] for c in copies]  # once per copy, the result repeated for each of its slots
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         """PettingZoo envs are not Gymnasium-wrapped.

@@ -9,6 +9,7 @@ TRPO), with an optuna sampler (:mod:`sb3_policysearch.zoo.samplers`). :func:`con
 
 from __future__ import annotations
 
+import argparse
 import pathlib
 import sys
 from typing import Any
@@ -17,7 +18,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_policysearch.registry import ALGORITHMS
 
-__all__ = ["config_path", "import_rl_zoo3", "register_with_zoo", "with_default_config"]
+__all__ = ["config_path", "import_rl_zoo3", "register_env_of", "register_with_zoo", "with_default_config"]
 
 _CONFIG_DIRS = (
     pathlib.Path(__file__).resolve().parent.parent / "zoo_configs",  # installed package (a link in the repo)
@@ -97,23 +98,37 @@ def pop_flag(argv: list[str], flag: str) -> tuple[list[str], bool]:
     return rest, len(rest) != len(argv)
 
 
+def _peek(argv: list[str], *names: str) -> str | None:
+    """The value of one option in ``argv``, parsed as rl_zoo3's argparse would (abbreviations, ``=`` forms)."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument(*names, dest="value")
+    known, _ = parser.parse_known_args(argv)
+    return known.value
+
+
 def with_default_config(argv: list[str]) -> list[str]:
-    """``argv`` plus ``-conf zoo_configs/<algo>.yml`` when the algorithm is ours and no config was given.
+    """``-conf zoo_configs/<algo>.yml`` followed by ``argv`` when the algorithm is ours: a ``-conf`` the user gives
+    comes later and wins (argparse keeps the last value).
 
     :param argv: command-line arguments (without the program name).
     :return: the arguments to hand to rl_zoo3.
     """
-    if any(a in ("-conf", "--conf-file") or a.startswith("--conf-file=") for a in argv):
-        return list(argv)
-    algo = None
-    for i, arg in enumerate(argv):
-        if arg == "--algo" and i + 1 < len(argv):
-            algo = argv[i + 1]
-        elif arg.startswith("--algo="):
-            algo = arg.split("=", 1)[1]
+    algo = _peek(argv, "--algo")
     if algo is None or algo not in ALGORITHMS:
         return list(argv)
-    return [*argv, "-conf", str(config_path(algo))]
+    return ["-conf", str(config_path(algo)), *argv]
+
+
+def register_env_of(argv: list[str]) -> None:
+    """Register the ``--env`` of ``argv`` with Gymnasium when a package provides it (e.g. Gymnasium-Robotics).
+
+    :param argv: command-line arguments.
+    """
+    from sb3_policysearch.envs import ensure_registered
+
+    env_id = _peek(argv, "--env")
+    if env_id is not None:
+        ensure_registered(str(env_id))
 
 
 def run_zoo_command(main: Any, argv: list[str] | None) -> Any:

@@ -1,9 +1,9 @@
 """Optuna samplers of the hyperparameters of every algorithm of the package, for rl_zoo3's ``-optimize``.
 
-A sampler has rl_zoo3's signature ``(trial, n_actions, n_envs, additional_args) -> hyperparameters``. Nested
-keyword arguments are sampled under dotted names (``epsilon``), so that :func:`convert` turns a
-stored trial's parameters back into hyperparameters. An algorithm without a sampler of its own gets its
-family's (:func:`sampler_for`): registering it is enough.
+A sampler has rl_zoo3's signature ``(trial, n_actions, n_envs, additional_args) -> hyperparameters``; trial
+parameters carry the constructor's names, so :func:`convert` (rl_zoo3's converter of a stored trial) is the
+identity for them and nests dotted names (``policy_kwargs.x``) that a user's sampler may use. An algorithm
+without a sampler of its own gets its family's (:func:`sampler_for`): registering it is enough.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def convert(params: dict[str, Any]) -> dict[str, Any]:
     """Trial parameters (dotted names for nested keyword arguments) -> constructor hyperparameters.
 
     :param params: ``trial.params``.
-    :return: hyperparameters, e.g. ``{"sigma": 0.1, "search_kwargs": {"epsilon": 0.5}}``.
+    :return: hyperparameters, e.g. ``{"sigma": 0.1, "policy_kwargs": {"net_arch": [8]}}``.
     """
     out: dict[str, Any] = {}
     for name, value in params.items():
