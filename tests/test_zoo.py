@@ -272,3 +272,21 @@ def test_download_writes_the_model_anew(tmp_path):
     CEM.load(run / f"{ENV}.zip")  # SB3's unpickling load, as rl_zoo3's enjoy would: the payload is gone
     assert not marker.exists()
     assert yaml.safe_load((run / ENV / "args.yml").read_text()) == {"env_kwargs": None}
+
+
+def test_record_video_and_package_a_replay(tmp_path):
+    pytest.importorskip("moviepy")
+    from sb3_policysearch.record_video import main as record
+    from sb3_policysearch.train import main as train
+
+    logs = tmp_path / "logs"
+    train(
+        ["--algo", "cem", "--env", "Pendulum-v1", "-n", "1600", "-f", str(logs), "--eval-freq", "-1", "--verbose", "0"]
+    )
+    record(["--algo", "cem", "--env", "Pendulum-v1", "-f", str(logs), "-n", "40", "-o", str(tmp_path / "video")])
+    (video,) = (tmp_path / "video").glob("*.mp4")
+    assert video.stat().st_size > 1000
+    model = hub.load_checkpoint(logs / "cem" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    folder = hub.package_to_hub(model, "Pendulum-v1", tmp_path / "repo", n_eval_episodes=1, video_length=40)
+    assert (folder / "replay.mp4").stat().st_size > 1000
+    assert "*.mp4 filter=lfs" in (folder / ".gitattributes").read_text()
