@@ -99,6 +99,13 @@ def run(job: tuple[str, str, int, int]) -> dict[str, Any]:
     return {**row, "s": elapsed, "curve": curve}
 
 
+def _safe_run(job: tuple[str, str, int, int]) -> dict[str, Any]:
+    try:
+        return run(job)
+    except Exception as exc:  # reported with the others at the end
+        return {"algo": job[0], "env": job[1], "seed": job[3], "error": repr(exc)}
+
+
 def fmt(values: list[float], digits: int = 1) -> str:
     v = np.asarray(values)
     return f"{np.median(v):.{digits}f} [{v.min():.{digits}f}, {v.max():.{digits}f}]"
@@ -194,8 +201,16 @@ def main() -> None:
     selected = entries([a for a in args.algos.split(",") if a], [e for e in args.envs.split(",") if e])
     jobs = [(a, e, b, s) for a, e, b in selected for s in range(args.seeds)]
     jobs.sort(key=lambda j: -j[2])  # long jobs first
+    rows: list[dict[str, Any]] = []
+    partial = RESULTS / f"{args.stem}.partial.json"
     with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=1) as pool:
-        rows = pool.map(run, jobs, chunksize=1)
+        for row in pool.imap_unordered(_safe_run, jobs, chunksize=1):
+            rows.append(row)
+            partial.write_text(json.dumps(rows))  # a crash loses nothing that finished
+    failed = [r for r in rows if "error" in r]
+    if failed:
+        raise SystemExit(f"{len(failed)} runs failed (kept in {partial}): {failed}")
+    partial.unlink()
     order = {(a, e): i for i, (a, e, _) in enumerate(selected)}
     rows.sort(key=lambda r: (order[(r["algo"], r["env"])], r["seed"]))
     command = "OMP_NUM_THREADS=1 python benchmarks/zoo_configs.py" + "".join(
