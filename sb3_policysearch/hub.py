@@ -298,9 +298,13 @@ def load_vec_normalize(path: str | pathlib.Path, venv: VecEnv) -> VecNormalize:
     :param venv: the env to wrap.
     :return: the wrapped env.
     """
-    document = json.loads(pathlib.Path(path).read_text())
+    return _frozen_vec_normalize(json.loads(pathlib.Path(path).read_text()), venv, str(path))
+
+
+def _frozen_vec_normalize(document: dict[str, Any], venv: VecEnv, where: str) -> VecNormalize:
+    """The ``VecNormalize`` of a :func:`_vec_normalize_state` document around ``venv``, frozen."""
     if document.get("format") != "sb3_policysearch.vec_normalize":
-        raise ValueError(f"{path} is not a vec_normalize.json written by sb3_policysearch")
+        raise ValueError(f"{where} is not a vec_normalize.json written by sb3_policysearch")
     state = decode(document["state"])
     wrapped = VecNormalize(
         venv,
@@ -383,10 +387,7 @@ def load_vec_normalize_from(source: VecNormalize, venv: VecEnv) -> VecNormalize:
     :param venv: the env to wrap.
     :return: the wrapped env.
     """
-    with tempfile.TemporaryDirectory() as folder:
-        path = pathlib.Path(folder) / VEC_NORMALIZE_JSON
-        path.write_text(json.dumps(_vec_normalize_state(source)))
-        return load_vec_normalize(path, venv)
+    return _frozen_vec_normalize(_vec_normalize_state(source), venv, "the training VecNormalize")
 
 
 def package_to_hub(
