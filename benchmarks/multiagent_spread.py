@@ -26,9 +26,9 @@ SETTINGS: dict[str, dict[str, Any]] = {
 
 
 def make() -> Any:
-    from mpe2 import simple_spread_v3
+    from mpe2 import simple_spread_v4
 
-    return simple_spread_v3.parallel_env(continuous_actions=True, max_cycles=25)
+    return simple_spread_v4.parallel_env(continuous_actions=True, max_cycles=25)
 
 
 def evaluate(model: Any, episodes: int = 10) -> float:
@@ -87,7 +87,7 @@ def main() -> None:
     lines += [
         "",
         f"`OMP_NUM_THREADS=1 python benchmarks/multiagent_spread.py --steps {args.steps} --seeds {args.seeds}` on 2 "
-        "CPU cores: MPE simple_spread_v3 (mpe2, continuous actions, 25 steps), 3 agents sharing one MlpPolicy "
+        "CPU cores: MPE simple_spread_v4 (mpe2, continuous actions, 25 steps), 3 agents sharing one MlpPolicy "
         "through ParameterSharingVecEnv (4 copies, 12 slots), both with n_steps=256, gamma=0.95 (SB3 defaults "
         "otherwise); per-agent episode return of the deterministic policy, 10 episodes.",
     ]

@@ -1,5 +1,6 @@
 """sb3_policysearch: policy search (episodic and action-based) for Stable-Baselines3."""
 
+from sb3_policysearch.common.checkpoint import load_checkpoint
 from sb3_policysearch.episodic import CEM, CMAES, MORE, PGPE, PI2CMA, REPS, RWR, SNES, TRCMAES, XNES, EpisodicAlgorithm
 from sb3_policysearch.gpomdp import GPOMDP
 from sb3_policysearch.nac import NAC
@@ -7,11 +8,10 @@ from sb3_policysearch.policies import GoalErrorPolicy, LinearGaussianPolicy, Lin
 from sb3_policysearch.registry import ALGORITHMS, register_algorithm
 from sb3_policysearch.reinforce import REINFORCE
 from sb3_policysearch.trpo import TRPO
+from sb3_policysearch.version import __version__
 
 for _algorithm in (CEM, CMAES, GPOMDP, MORE, NAC, PGPE, PI2CMA, REINFORCE, REPS, RWR, SNES, TRCMAES, TRPO, XNES):
     register_algorithm(_algorithm)
-
-__version__ = "0.1.0"
 
 __all__ = [
     "ALGORITHMS",
@@ -34,5 +34,6 @@ __all__ = [
     "LinearGaussianPolicy",
     "LinearPolicy",
     "__version__",
+    "load_checkpoint",
     "register_algorithm",
 ]

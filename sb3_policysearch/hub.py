@@ -1,7 +1,8 @@
 """Checkpoint sharing: a pickle-free loader and Hugging Face Hub packaging in the rl-zoo / huggingface_sb3 layout.
 
-- :func:`load_checkpoint` restores a model from the JSON state and the weights of a zip written by this package's
-  ``save``, and refuses to unpickle anything unless the caller opts in (``trust_remote_code=True``).
+- :func:`load_checkpoint` (from :mod:`sb3_policysearch.common.checkpoint`, also ``sb3_policysearch.load_checkpoint``)
+  restores a model from the JSON state and the weights of a zip written by this package's ``save``, and refuses
+  to unpickle anything unless the caller opts in (``trust_remote_code=True``).
 - :func:`package_to_hub` writes a model repository folder: ``{algo}-{env}.zip``, ``config.yml``, ``args.yml``,
   ``env_kwargs.yml``, ``results.json``, ``train_eval_metrics.zip``, a ``README.md`` model card with model-index
   metadata, ``vec_normalize.json`` (and rl-zoo's ``vec_normalize.pkl``) when the env is normalised, and an
@@ -9,12 +10,14 @@
 - :func:`push_to_hub` uploads such a folder; :func:`load_from_hub` downloads (or reads from the local cache, or a
   local folder) and loads through :func:`load_checkpoint`.
 
-Built on ``huggingface_hub`` directly.
+Built on ``huggingface_hub`` directly; ``pyyaml`` and ``huggingface_hub`` (the ``hub`` extra) are imported only by
+the functions that need them, so that importing this module, and :func:`load_checkpoint`, work on the core install.
 """
 
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import pathlib
 import shutil
@@ -23,17 +26,12 @@ import warnings
 import zipfile
 from typing import Any
 
-import torch as th
-import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file, open_path, recursive_setattr
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_policysearch.common.safe_state import STATE_ENTRY, decode, encode, read_state_entry, shadows_class_member
-from sb3_policysearch.registry import get_algorithm
+from sb3_policysearch.common.checkpoint import UnsafeCheckpointError, load_checkpoint
+from sb3_policysearch.common.safe_state import decode, encode
 
 __all__ = [
     "UnsafeCheckpointError",
@@ -47,179 +45,6 @@ __all__ = [
     "push_to_hub",
     "read_plain_yaml",
 ]
-
-
-#: attributes SB3's constructor sets only when it is given an env
-_ENV_ATTRIBUTES = frozenset({"observation_space", "action_space", "n_envs"})
-
-
-class UnsafeCheckpointError(ValueError):
-    """Loading the checkpoint would unpickle (run code from) the file."""
-
-
-def _pickled_entries(archive: zipfile.ZipFile) -> list[str]:
-    """Names of the ``data`` entry's values that SB3 stored as cloudpickle blobs (read as JSON, not unpickled)."""
-    if "data" not in archive.namelist():
-        return []
-    try:
-        data = json.loads(archive.read("data").decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        return ["data"]
-    return sorted(k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v)
-
-
-def _resolve_algorithm(algo: str | type[BaseAlgorithm] | None) -> type[BaseAlgorithm] | None:
-    if algo is None or isinstance(algo, type):
-        return algo
-    return get_algorithm(algo)
-
-
-def load_checkpoint(
-    path: str | pathlib.Path | Any,
-    algo: str | type[BaseAlgorithm] | None = None,
-    env: GymEnv | None = None,
-    device: str = "auto",
-    trust_remote_code: bool = False,
-    custom_objects: dict[str, Any] | None = None,
-    force_reset: bool = True,
-    **kwargs: Any,
-) -> BaseAlgorithm:
-    """Load a checkpoint without running code from it.
-
-    The model is rebuilt from the zip's pickle-free state (written by every algorithm of this package) and its
-    ``.pth`` weights, read with ``torch.load(weights_only=True)``; SB3's pickled ``data`` entry is never
-    unpickled. Checkpoints without that state (saved by SB3 itself, or holding a value with no pickle-free form,
-    e.g. a context function) are refused unless ``trust_remote_code=True``, which hands them to SB3's ``load``.
-
-    :param path: the ``.zip`` (path or file object).
-    :param algo: the algorithm class or registry name (default: the one the checkpoint names); a mismatch is an
-        error.
-    :param env: the env to run the model on (its spaces are checked against the checkpoint's).
-    :param device: torch device.
-    :param trust_remote_code: allow unpickling (only for files from a source you trust).
-    :param custom_objects: attribute values that replace the checkpoint's (also fills values it could not
-        store pickle-free).
-    :param force_reset: with ``env``, reset it before training continues (as SB3's ``load``).
-    :param kwargs: attributes to change on the loaded model (as SB3's ``load``).
-    :return: the model.
-    :raises UnsafeCheckpointError: when loading needs unpickling and ``trust_remote_code`` is False.
-    :raises ValueError: for a file that is not a checkpoint, a corrupted one, or a mismatched algorithm or env.
-    """
-    cls = _resolve_algorithm(algo)
-    custom_objects = dict(custom_objects or {})
-    file = open_path(path, "r", verbose=0, suffix="zip")
-    try:
-        try:
-            with zipfile.ZipFile(file) as archive:
-                document = read_state_entry(archive)
-                pickled = _pickled_entries(archive) if document is None else []
-        except zipfile.BadZipFile as exc:
-            raise ValueError(f"{path} is not a checkpoint (not a zip file)") from exc
-    finally:
-        if isinstance(path, (str, pathlib.Path)):
-            file.close()
-        else:
-            file.seek(0)
-
-    if document is None:
-        if not trust_remote_code:
-            raise UnsafeCheckpointError(
-                f"{path} has no pickle-free state ({STATE_ENTRY}): it was not saved by sb3_policysearch, and SB3's "
-                f"load would unpickle its entries {pickled}, which runs code from the file. Pass "
-                "trust_remote_code=True only if you trust its source."
-            )
-        if cls is None:
-            raise ValueError(f"{path} does not name its algorithm: pass algo=")
-        return cls.load(path, env=env, device=device, custom_objects=custom_objects, force_reset=force_reset, **kwargs)
-
-    saved = str(document.get("algorithm", ""))
-    if cls is None:
-        cls = get_algorithm(saved)
-    elif cls.__name__.lower() != saved:
-        raise ValueError(
-            f"{path} holds a {document.get('class')} model ({saved!r}); it cannot be loaded as {cls.__name__}"
-        )
-    missing = {k: v for k, v in document.get("unencoded", {}).items() if k not in custom_objects}
-    if missing:
-        if not trust_remote_code:
-            raise UnsafeCheckpointError(
-                f"{path} stores {sorted(missing)} only pickled ({'; '.join(f'{k}: {v}' for k, v in missing.items())}). "
-                "Pass them with custom_objects={...}, or trust_remote_code=True if you trust the file's source."
-            )
-        return cls.load(path, env=env, device=device, custom_objects=custom_objects, force_reset=force_reset, **kwargs)
-
-    try:
-        attributes = document["attributes"]
-        data = {k: decode(v) for k, v in attributes.items() if k not in custom_objects}
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise ValueError(f"{path}: the checkpoint's state cannot be read ({exc})") from exc
-    try:
-        _, params, pytorch_variables = load_from_zip_file(path, load_data=False, device=device)
-    except Exception as exc:  # torch's weights_only unpickler refuses anything but tensors and containers
-        raise ValueError(f"{path}: the weights entries are not plain tensor files ({exc})") from exc
-    finally:
-        if not isinstance(path, (str, pathlib.Path)):
-            path.seek(0)
-    try:
-        return _build(cls, data, custom_objects, params, pytorch_variables, env, device, force_reset, kwargs)
-    except (AttributeError, TypeError, KeyError, IndexError, AssertionError) as exc:
-        raise ValueError(f"{path}: the checkpoint's state does not describe a {cls.__name__} model ({exc!r})") from exc
-
-
-def _build(
-    cls: type[BaseAlgorithm],
-    data: dict[str, Any],
-    custom_objects: dict[str, Any],
-    params: dict[str, Any],
-    pytorch_variables: dict[str, Any] | None,
-    env: GymEnv | None,
-    device: str,
-    force_reset: bool,
-    kwargs: dict[str, Any],
-) -> BaseAlgorithm:
-    """SB3's ``load`` procedure on decoded attributes (construct without setup, update, setup, set weights).
-
-    Attributes read from the file must be instance attributes that the constructor sets (so that a file cannot
-    replace a method); ``custom_objects`` and ``kwargs`` come from the caller and are not restricted.
-    """
-    data = {**data, **custom_objects}
-    policy_class = data.get("policy_class")
-    if not (isinstance(policy_class, type) and issubclass(policy_class, BasePolicy)):
-        raise ValueError(f"the checkpoint's policy_class {policy_class!r} is not an SB3 policy class")
-    if "observation_space" not in data or "action_space" not in data:
-        raise ValueError("the checkpoint has no observation_space/action_space")
-    if not isinstance(data.get("policy_kwargs", {}), dict):
-        raise ValueError(f"the checkpoint's policy_kwargs {data.get('policy_kwargs')!r} is not a dict")
-    data.get("policy_kwargs", {}).pop("device", None)
-    if env is not None:
-        env = cls._wrap_env(env, data.get("verbose", 0))
-        check_for_correct_spaces(env, data["observation_space"], data["action_space"])
-        if force_reset:
-            data["_last_obs"] = None
-        data["n_envs"] = env.num_envs
-    model = cls(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
-    constructed = set(vars(model)) | _ENV_ATTRIBUTES
-    for name in data:
-        if name not in custom_objects and (name not in constructed or shadows_class_member(type(model), name)):
-            raise ValueError(f"the checkpoint sets {name!r}, which is not an attribute of a {cls.__name__} model")
-    model.__dict__.update(data)
-    model.__dict__.update(kwargs)
-    model._setup_model()
-    try:
-        model.set_parameters(params, exact_match=True, device=device)
-    except (RuntimeError, ValueError) as exc:
-        raise ValueError(f"the checkpoint's weights do not fit the model its state describes: {exc}") from exc
-    if pytorch_variables is not None:
-        for name, variable in pytorch_variables.items():
-            if variable is None:  # as SB3's load: the variables by name
-                continue
-            target = getattr(model, name.split(".")[0], None)
-            if not (isinstance(variable, th.Tensor) and isinstance(target, th.Tensor)):
-                raise ValueError(f"the checkpoint's pytorch variable {name!r} does not fit the model")
-            recursive_setattr(model, f"{name}.data", variable.data)
-    if getattr(model, "use_sde", False):
-        model.policy.reset_noise()  # type: ignore[operator]
-    return model
 
 
 # ---------------------------------------------------------------------------------------------------------- hub
@@ -255,17 +80,22 @@ def model_name(algo: str, env_id: str) -> str:
     return f"{algo}-{env_name(env_id)}"
 
 
-class _PlainLoader(yaml.SafeLoader):
+@functools.cache
+def _plain_loader() -> type:
     """YAML's safe loader plus the one python tag rl-zoo writes (``OrderedDict`` of its configs), as a dict."""
+    import yaml
 
+    class PlainLoader(yaml.SafeLoader):
+        pass
 
-def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
-    assert isinstance(node, yaml.SequenceNode)
-    (pairs,) = loader.construct_sequence(node, deep=True)
-    return {str(k): v for k, v in pairs}
+    def ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
+        if not isinstance(node, yaml.SequenceNode):
+            raise ValueError("an OrderedDict tag without a list of pairs")
+        (pairs,) = loader.construct_sequence(node, deep=True)
+        return {str(k): v for k, v in pairs}
 
-
-_PlainLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+    PlainLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered_dict)
+    return PlainLoader
 
 
 def read_plain_yaml(path: str | pathlib.Path) -> Any:
@@ -275,8 +105,10 @@ def read_plain_yaml(path: str | pathlib.Path) -> Any:
     :return: the data.
     :raises ValueError: when it holds another python tag (which rl_zoo3's unsafe loader would execute).
     """
+    import yaml
+
     try:
-        return yaml.load(pathlib.Path(path).read_text(), Loader=_PlainLoader)
+        return yaml.load(pathlib.Path(path).read_text(), Loader=_plain_loader())
     except yaml.constructor.ConstructorError as exc:
         raise ValueError(f"{path} holds a python object ({exc.problem}); only plain YAML is read") from exc
     except (yaml.YAMLError, AssertionError, TypeError, ValueError) as exc:
@@ -322,6 +154,8 @@ def _frozen_vec_normalize(document: dict[str, Any], venv: VecEnv, where: str) ->
 
 
 def _model_card(algo: str, cls_name: str, env_id: str, repo_id: str, results: dict[str, Any], config: Any) -> str:
+    import yaml
+
     hyperparameters = yaml.safe_dump(config, sort_keys=True) if config else "(library defaults)\n"
     return f"""
 # **{cls_name}** agent playing **{env_id}**
@@ -419,6 +253,7 @@ def package_to_hub(
     :param seed: seed of the evaluation env.
     :return: the folder.
     """
+    import yaml
     from huggingface_hub import metadata_eval_result, metadata_save
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy

@@ -11,11 +11,11 @@ from sb3_policysearch import CEM
 from sb3_policysearch.multiagent import ParameterSharingVecEnv
 
 mpe2 = pytest.importorskip("mpe2")
-from mpe2 import simple_spread_v3  # noqa: E402
+from mpe2 import simple_spread_v4  # noqa: E402
 
 
 def spread():
-    return simple_spread_v3.parallel_env(continuous_actions=True, max_cycles=5)
+    return simple_spread_v4.parallel_env(continuous_actions=True, max_cycles=5)
 
 
 def test_slots_are_the_agents_of_each_copy_step_for_step():

@@ -29,8 +29,8 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_policysearch.common.checkpoint import save_with_state
 from sb3_policysearch.common.episode_buffer import EpisodeRolloutBuffer, EpisodeSamples
-from sb3_policysearch.common.safe_state import save_with_state
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
 
 __all__ = ["LikelihoodRatioAlgorithm", "PolicyGradientAlgorithm", "actor_parameters", "distribution_kl"]

@@ -15,9 +15,8 @@ Nothing is imported to decode: classes are looked up in modules already imported
 qualified name, and must be torch modules, optimizers or spaces; attribute names may not shadow what a class
 defines. Types are kept exactly (a ``defaultdict`` or a named tuple is not silently made a dict or a tuple: it
 has no encoding). What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"``
-field, so that
-:func:`sb3_policysearch.hub.load_checkpoint` can name it instead of guessing. The weights stay in SB3's ``.pth``
-entries, which SB3 itself reads with ``torch.load(weights_only=True)``.
+field, so that :func:`sb3_policysearch.common.checkpoint.load_checkpoint` can name it instead of guessing. The
+weights stay in SB3's ``.pth`` entries, which SB3 itself reads with ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -26,17 +25,11 @@ import base64
 import collections
 import importlib
 import inspect
-import io
-import json
-import pathlib
 import sys
-import zipfile
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.save_util import open_path
 
 __all__ = [
     "FORMAT",
@@ -46,8 +39,6 @@ __all__ = [
     "UnencodableError",
     "decode",
     "encode",
-    "read_state_entry",
-    "save_with_state",
     "shadows_class_member",
 ]
 
@@ -69,8 +60,6 @@ SAFE_OBJECT_TYPES = (
 )
 _BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 _TAG = "__t__"
-#: attributes that ``_setup_model`` rebuilds from the others
-_REBUILT = ("lr_schedule",)
 
 
 class UnencodableError(TypeError):
@@ -316,92 +305,3 @@ def decode(blob: Any) -> Any:
         obj.__dict__.update(attributes)
         return obj
     raise ValueError(f"unknown tag {kind!r} in the checkpoint")
-
-
-def _saved_attributes(model: BaseAlgorithm, exclude: Any, include: Any) -> dict[str, Any]:
-    """The attributes SB3's ``save`` writes to the ``data`` entry (same exclusion rules)."""
-    data = model.__dict__.copy()
-    excluded = set(exclude or ()).union(model._excluded_save_params())
-    if include is not None:
-        excluded = excluded.difference(include)
-    state_dicts, torch_variables = model._get_torch_save_params()
-    excluded.update(name.split(".")[0] for name in state_dicts + torch_variables)
-    for name in excluded:
-        data.pop(name, None)
-    return data
-
-
-def state_entry(model: BaseAlgorithm, algorithm: str, exclude: Any = None, include: Any = None) -> dict[str, Any]:
-    """The JSON document of :data:`STATE_ENTRY` for ``model``.
-
-    :param model: the algorithm.
-    :param algorithm: its registry name.
-    :param exclude: attribute names not to save (as in ``save``).
-    :param include: attribute names to save in addition.
-    :return: ``{"format", "version", "algorithm", "attributes", "unencoded"}``.
-    """
-    from sb3_policysearch import __version__
-
-    attributes, unencoded = {}, {}
-    for name, value in _saved_attributes(model, exclude, include).items():
-        if name in _REBUILT:
-            continue
-        try:
-            attributes[name] = encode(value)
-        except UnencodableError as exc:
-            unencoded[name] = str(exc)
-    return {
-        "format": FORMAT,
-        "version": FORMAT_VERSION,
-        "sb3_policysearch": __version__,
-        "algorithm": algorithm,
-        "class": type(model).__name__,
-        "attributes": attributes,
-        "unencoded": unencoded,
-    }
-
-
-def save_with_state(model: BaseAlgorithm, path: Any, exclude: Any = None, include: Any = None) -> None:
-    """SB3's ``save`` plus the pickle-free :data:`STATE_ENTRY` (SB3's ``load`` reads the zip as before).
-
-    :param model: the algorithm.
-    :param path: file path (``.zip`` added when missing, as SB3 does) or a writable buffer.
-    :param exclude: attribute names not to save.
-    :param include: attribute names to save in addition.
-    """
-    buffer = io.BytesIO()
-    BaseAlgorithm.save(model, buffer, exclude=exclude, include=include)
-    document = state_entry(model, type(model).__name__.lower(), exclude, include)
-    file = open_path(path, "w", verbose=0, suffix="zip")
-    try:
-        with zipfile.ZipFile(buffer) as source, zipfile.ZipFile(file, mode="w") as target:
-            for info in source.infolist():
-                target.writestr(info, source.read(info.filename))
-            target.writestr(STATE_ENTRY, json.dumps(document, allow_nan=False))
-    finally:
-        if isinstance(path, (str, pathlib.Path)):
-            file.close()
-
-
-def read_state_entry(archive: zipfile.ZipFile) -> dict[str, Any] | None:
-    """The JSON document of :data:`STATE_ENTRY`, or None when the zip has none.
-
-    :param archive: the open checkpoint.
-    :return: the document.
-    :raises ValueError: when the entry is not valid JSON or of another format or version.
-    """
-    if STATE_ENTRY not in archive.namelist():
-        return None
-    try:
-        document = json.loads(archive.read(STATE_ENTRY).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"the checkpoint's {STATE_ENTRY} entry is corrupted (not valid JSON: {exc})") from exc
-    if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise ValueError(f"the checkpoint's {STATE_ENTRY} entry is not an {FORMAT} document")
-    if document.get("version") != FORMAT_VERSION:
-        raise ValueError(
-            f"the checkpoint's state has format version {document.get('version')}; this sb3_policysearch reads "
-            f"version {FORMAT_VERSION}: install the sb3_policysearch version that wrote it "
-            f"({document.get('sb3_policysearch')})"
-        )
-    return document

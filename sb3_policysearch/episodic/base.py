@@ -37,8 +37,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
 from sb3_policysearch import search
+from sb3_policysearch.common.checkpoint import save_with_state
 from sb3_policysearch.common.normalization import ObsNormalizer
-from sb3_policysearch.common.safe_state import save_with_state
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
 from sb3_policysearch.multiagent import ParameterSharingVecEnv

@@ -28,7 +28,7 @@ __all__ = ["ParameterSharingVecEnv"]
 class ParameterSharingVecEnv(VecEnv):
     """``n_envs`` copies of a PettingZoo ``ParallelEnv`` whose agents share one policy.
 
-    :param env_fn: builds one ``ParallelEnv`` (e.g. ``lambda: simple_spread_v3.parallel_env(continuous_actions=True)``).
+    :param env_fn: builds one ``ParallelEnv`` (e.g. ``lambda: simple_spread_v4.parallel_env(continuous_actions=True)``).
     :param n_envs: number of copies; ``num_envs = n_envs * len(possible_agents)``, ordered copy by copy, agents in
         ``possible_agents`` order.
     :raises ValueError: when agents have different observation or action spaces (share a policy only between
