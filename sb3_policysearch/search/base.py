@@ -7,6 +7,7 @@ returns (to be **maximised**) and updates the distribution: the lecture's explor
 from __future__ import annotations
 
 import copy
+import warnings
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
@@ -15,7 +16,11 @@ import numpy as np
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
 from sb3_policysearch.search.utils import check_returns, check_thetas
 
-__all__ = ["SearchOptimizer", "default_population_size"]
+__all__ = ["FULL_COVARIANCE_MAX_DIM", "SearchOptimizer", "default_population_size", "resolve_diagonal"]
+
+#: above this dimension the optimizers keep a diagonal (separable) covariance unless told otherwise: a full one
+#: costs O(d^2) memory and O(d^3) per generation, and needs about d samples per generation to be estimated
+FULL_COVARIANCE_MAX_DIM = 500
 
 
 def default_population_size(dim: int) -> int:
@@ -25,6 +30,27 @@ def default_population_size(dim: int) -> int:
     :return: population size.
     """
     return 4 + int(np.floor(3.0 * np.log(max(dim, 1))))
+
+
+def resolve_diagonal(dim: int, requested: bool | None, owner: str) -> bool:
+    """The covariance form an optimizer uses: ``requested`` when given, else diagonal above
+    :data:`FULL_COVARIANCE_MAX_DIM` dimensions (with a one-line notice), full below.
+
+    :param dim: search dimension.
+    :param requested: ``True`` (diagonal), ``False`` (full) or ``None`` (choose by ``dim``).
+    :param owner: the optimizer's name, for the notice.
+    :return: whether the covariance is diagonal.
+    """
+    if requested is not None:
+        return bool(requested)
+    if int(dim) <= FULL_COVARIANCE_MAX_DIM:
+        return False
+    warnings.warn(
+        f"{owner}: {dim} search dimensions > {FULL_COVARIANCE_MAX_DIM}, using a diagonal covariance (a full one "
+        "costs O(d^3) per generation); pass diagonal=False / separable=False to force it",
+        stacklevel=3,
+    )
+    return True
 
 
 class SearchOptimizer(ABC):
