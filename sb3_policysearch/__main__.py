@@ -18,6 +18,18 @@ from sb3_policysearch import ALGORITHMS as ALGOS
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic import EpisodicAlgorithm
 
+#: what ``--help`` prints above the flags (plain text: the module docstring is reStructuredText)
+DESCRIPTION = """\
+Train an algorithm of sb3_policysearch on an env, evaluate its mean (or deterministic) policy on a fresh env,
+and print the return. The default is CEM with a linear policy on InvertedPendulum-v5 for 60k env steps.
+
+examples:
+  python -m sb3_policysearch
+  python -m sb3_policysearch --algo trpo --env Pendulum-v1 --steps 100000
+  python -m sb3_policysearch --algo cmaes --env Swimmer-v5 --n-envs 16 --seed 3
+
+For configs, logs, hyperparameter search and the Hub, use python -m sb3_policysearch.train (the RL Zoo)."""
+
 
 def main(argv: list[str] | None = None) -> float:
     """Train, evaluate the mean policy, print and return its mean return.
@@ -25,14 +37,22 @@ def main(argv: list[str] | None = None) -> float:
     :param argv: command-line arguments (default ``sys.argv``).
     :return: the mean evaluation return.
     """
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--algo", choices=sorted(ALGOS), default="cem")
-    parser.add_argument("--env", default="InvertedPendulum-v5")
-    parser.add_argument("--policy", default=None, help="default: LinearPolicy (episodic) or MlpPolicy")
-    parser.add_argument("--steps", type=int, default=60_000)
-    parser.add_argument("--n-envs", type=int, default=8)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_policysearch",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--algo", choices=sorted(ALGOS), default="cem", help="algorithm (default: %(default)s)")
+    parser.add_argument("--env", default="InvertedPendulum-v5", help="Gymnasium env id (default: %(default)s)")
+    parser.add_argument(
+        "--policy", default=None, help="policy (default: LinearPolicy for the episodic algorithms, else MlpPolicy)"
+    )
+    parser.add_argument("--steps", type=int, default=60_000, help="env steps of training (default: %(default)s)")
+    parser.add_argument("--n-envs", type=int, default=8, help="envs stepped at once (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of training; evaluation uses seed + 10000")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=10, help="episodes of the final evaluation (default: %(default)s)"
+    )
     args = parser.parse_args(argv)
     ensure_registered(args.env)
     env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed)

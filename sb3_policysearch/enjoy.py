@@ -1,17 +1,19 @@
-"""``python -m sb3_policysearch.enjoy``: rl_zoo3's enjoy command line with every algorithm of the package.
+"""``python -m sb3_policysearch.enjoy``: play a trained agent of an RL Zoo log folder, with nothing from its files
+run.
 
 Same flags as ``python -m rl_zoo3.enjoy`` (``--algo``, ``--env``, ``-f logs/``, ``--exp-id``, ``-n``,
-``--no-render``, ``--load-best``, ...). Models are loaded with :func:`sb3_policysearch.hub.load_checkpoint`
-(nothing unpickled); ``--trust-remote-code`` allows checkpoints that need unpickling (e.g. of SB3's own
-algorithms). rl_zoo3 itself still reads the run's ``config.yml`` and ``vecnormalize.pkl`` with its own loaders:
-``python -m sb3_policysearch.load_from_hub`` writes those files anew from checked, plain data.
+``--no-render``, ``--load-best``, ...), for this package's algorithms and rl_zoo3's (``ppo``, ``sac``, ``tqc``,
+...). The model is loaded with :func:`sb3_policysearch.hub.load_checkpoint` (nothing unpickled), ``config.yml``
+and ``args.yml`` are read as plain, checked YAML (:func:`sb3_policysearch.hub.sanitize_config`), and the
+normalisation statistics come from ``vec_normalize.json`` (never ``vecnormalize.pkl``). ``--trust-remote-code``
+restores rl_zoo3's own loading (SB3's ``load``, its unsafe YAML loader, the pickle), for runs you trust.
 """
 
 from __future__ import annotations
 
 import sys
 
-from sb3_policysearch.zoo import pop_flag, register_env_of, register_with_zoo, run_zoo_command
+from sb3_policysearch.zoo import enjoy_main
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -19,12 +21,7 @@ def main(argv: list[str] | None = None) -> None:
 
     :param argv: command-line arguments (default ``sys.argv[1:]``).
     """
-    args, trust = pop_flag(sys.argv[1:] if argv is None else list(argv), "--trust-remote-code")
-    register_with_zoo(safe_load=True, trust_remote_code=trust)
-    register_env_of(args)
-    from rl_zoo3.enjoy import enjoy
-
-    run_zoo_command(enjoy, args)
+    enjoy_main(sys.argv[1:] if argv is None else list(argv))
 
 
 if __name__ == "__main__":

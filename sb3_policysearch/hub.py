@@ -19,6 +19,7 @@ from __future__ import annotations
 import datetime
 import functools
 import json
+import math
 import pathlib
 import shutil
 import tempfile
@@ -26,6 +27,7 @@ import warnings
 import zipfile
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
@@ -34,16 +36,21 @@ from sb3_policysearch.common.checkpoint import UnsafeCheckpointError, load_check
 from sb3_policysearch.common.safe_state import decode, encode
 
 __all__ = [
+    "SAFE_WRAPPERS",
     "UnsafeCheckpointError",
     "env_name",
+    "extract_metrics",
     "fetch_file",
     "load_checkpoint",
     "load_from_hub",
     "load_vec_normalize",
     "model_name",
+    "normalize_kwargs",
     "package_to_hub",
     "push_to_hub",
     "read_plain_yaml",
+    "sanitize_config",
+    "save_vec_normalize",
 ]
 
 
@@ -80,13 +87,76 @@ def model_name(algo: str, env_id: str) -> str:
     return f"{algo}-{env_name(env_id)}"
 
 
+#: largest YAML file (config.yml, args.yml, env_kwargs.yml) read, in bytes; rl-zoo's are a few KB. Raise it
+#: (``sb3_policysearch.hub.YAML_MAX_BYTES = ...``) for a file you trust that is larger
+YAML_MAX_BYTES = 1 << 20
+#: most nodes a YAML document may hold with every alias expanded where it is used (a "billion laughs" file of a
+#: few hundred bytes expands to 10^9 nodes); override as :data:`YAML_MAX_BYTES`
+YAML_MAX_NODES = 100_000
+#: deepest nesting of a YAML document (rl-zoo's files nest 3 or 4 levels)
+YAML_MAX_DEPTH = 64
+#: largest ``vec_normalize.json`` read, in bytes
+JSON_MAX_BYTES = 64 << 20
+#: what ``train_eval_metrics.zip`` may unpack to (the sum of its members' declared sizes, in bytes), and how many
+#: members it may have
+METRICS_MAX_BYTES = 64 << 20
+METRICS_MAX_MEMBERS = 1_000
+#: bounds of the integer settings of an rl-zoo config that size what is built (frame stacks, env copies)
+CONFIG_INT_RANGES = {"frame_stack": (0, 64), "n_envs": (1, 4096)}
+#: the keyword arguments of ``VecNormalize`` that a config's ``normalize`` may set, and their types
+NORMALIZE_KWARGS: dict[str, type | tuple[type, ...]] = {
+    "norm_obs": bool,
+    "norm_reward": bool,
+    "clip_obs": (int, float),
+    "clip_reward": (int, float),
+    "gamma": (int, float),
+    "epsilon": (int, float),
+    "norm_obs_keys": list,
+}
+#: wrappers a downloaded config may name (rl_zoo3 imports and instantiates them with the config's arguments): ones
+#: that only transform observations, actions or time, and write no files
+SAFE_WRAPPERS = frozenset(
+    {
+        "gymnasium.wrappers.TimeLimit",
+        "gymnasium.wrappers.ClipAction",
+        "gymnasium.wrappers.RescaleAction",
+        "gymnasium.wrappers.FlattenObservation",
+        "gymnasium.wrappers.FrameStackObservation",
+        "gymnasium.wrappers.GrayscaleObservation",
+        "gymnasium.wrappers.ResizeObservation",
+        "stable_baselines3.common.atari_wrappers.AtariWrapper",
+        "rl_zoo3.wrappers.TimeFeatureWrapper",
+        "rl_zoo3.wrappers.FrameSkip",
+        "rl_zoo3.wrappers.HistoryWrapper",
+        "rl_zoo3.wrappers.DelayedRewardWrapper",
+        "stable_baselines3.common.vec_env.VecFrameStack",
+        "stable_baselines3.common.vec_env.VecTransposeImage",
+    }
+)
+
+
 @functools.cache
 def _plain_loader() -> type:
     """YAML's safe loader plus the one python tag rl-zoo writes (``OrderedDict`` of its configs), as a dict."""
     import yaml
 
     class PlainLoader(yaml.SafeLoader):
-        pass
+        depth = 0
+
+        def fetch_flow_collection_start(self, TokenClass: Any) -> None:
+            # the scanner's cost grows with the square of the flow nesting: refuse deep files before it is spent
+            if self.flow_level >= YAML_MAX_DEPTH:
+                raise yaml.YAMLError(f"nested deeper than {YAML_MAX_DEPTH} levels")
+            super().fetch_flow_collection_start(TokenClass)
+
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            self.depth += 1
+            try:
+                if self.depth > YAML_MAX_DEPTH:
+                    raise yaml.YAMLError(f"nested deeper than {YAML_MAX_DEPTH} levels")
+                return super().compose_node(parent, index)
+            finally:
+                self.depth -= 1
 
     def ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
         if not isinstance(node, yaml.SequenceNode):
@@ -98,21 +168,207 @@ def _plain_loader() -> type:
     return PlainLoader
 
 
+def _children(node: Any) -> list[Any]:
+    import yaml
+
+    if isinstance(node, yaml.MappingNode):
+        return [item for pair in node.value for item in pair]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
+
+
+def _expanded_size(root: Any, limit: int, where: str) -> int:
+    """The number of nodes of a composed YAML document with every alias expanded where it is used, computed on the
+    node graph (each node once), refusing recursive aliases and documents above ``limit``."""
+    sizes: dict[int, int] = {}
+    ancestors: set[int] = set()  # the nodes whose subtree is being counted: a child among them is a cycle
+    stack: list[tuple[Any, bool]] = [(root, False)]
+    while stack:
+        node, counted = stack.pop()
+        if counted:
+            ancestors.discard(id(node))
+            sizes[id(node)] = 1 + sum(sizes[id(child)] for child in _children(node))
+            if sizes[id(node)] > limit:
+                raise ValueError(
+                    f"{where} expands to more than {limit} YAML nodes through its aliases (a 'billion laughs' "
+                    "file?); an rl-zoo file has a few dozen (raise sb3_policysearch.hub.YAML_MAX_NODES if you trust it)"
+                )
+            continue
+        if id(node) in sizes:
+            continue
+        if id(node) in ancestors:
+            raise ValueError(f"{where} holds a recursive YAML alias (a structure that contains itself)")
+        ancestors.add(id(node))
+        stack.append((node, True))
+        stack.extend((child, False) for child in _children(node) if id(child) not in sizes)
+    return sizes[id(root)]
+
+
+def _read_capped(path: pathlib.Path, limit: int, what: str, override: str) -> bytes:
+    """The bytes of ``path``, refusing a file above ``limit`` before reading it (and one that grows meanwhile)."""
+    size = path.stat().st_size
+    if size > limit:
+        raise ValueError(f"{path} is {size} bytes; {what} is read up to {limit} bytes (raise {override} to trust it)")
+    with open(path, "rb") as file:
+        raw = file.read(limit + 1)
+    if len(raw) > limit:
+        raise ValueError(f"{path} is larger than {limit} bytes ({what}; raise {override} if you trust it)")
+    return raw
+
+
 def read_plain_yaml(path: str | pathlib.Path) -> Any:
     """Read an rl-zoo YAML file as plain data (no python objects; rl-zoo's ``OrderedDict`` becomes a dict).
 
+    The file's size is checked before it is read (:data:`YAML_MAX_BYTES`), and the size of the document with its
+    aliases expanded before it is built (:data:`YAML_MAX_NODES`).
+
     :param path: the file.
     :return: the data.
-    :raises ValueError: when it holds another python tag (which rl_zoo3's unsafe loader would execute).
+    :raises ValueError: when it holds another python tag (which rl_zoo3's unsafe loader would execute), is too
+        large, expands too far through aliases, or is not valid YAML; the message names the file.
     """
     import yaml
 
+    path = pathlib.Path(path)
+    raw = _read_capped(path, YAML_MAX_BYTES, "an rl-zoo YAML file", "sb3_policysearch.hub.YAML_MAX_BYTES")
     try:
-        return yaml.load(pathlib.Path(path).read_text(), Loader=_plain_loader())
+        loader = _plain_loader()(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not a UTF-8 text file ({exc})") from exc
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _expanded_size(node, YAML_MAX_NODES, str(path))
+        return loader.construct_document(node)
     except yaml.constructor.ConstructorError as exc:
         raise ValueError(f"{path} holds a python object ({exc.problem}); only plain YAML is read") from exc
+    except RecursionError as exc:
+        raise ValueError(f"{path} is nested too deeply to be an rl-zoo YAML file") from exc
     except (yaml.YAMLError, AssertionError, TypeError, ValueError) as exc:
+        if isinstance(exc, ValueError) and str(path) in str(exc):
+            raise
         raise ValueError(f"{path} is not a valid rl-zoo YAML file ({exc})") from exc
+    finally:
+        loader.dispose()
+
+
+def _literal_dict(text: str, where: str) -> dict[str, Any]:
+    """``"dict(a=1, b=True)"`` (or a dict literal) as a dict, accepting literals only (nothing is evaluated)."""
+    import ast
+
+    problem = f"{where} {text!r} is not a dict of literals (rl_zoo3 would evaluate it as python code)"
+    try:
+        tree = ast.parse(text, mode="eval").body
+        if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name) and tree.func.id == "dict" and not tree.args:
+            if any(keyword.arg is None for keyword in tree.keywords):
+                raise ValueError(problem)
+            return {str(k.arg): ast.literal_eval(k.value) for k in tree.keywords}
+        value = ast.literal_eval(tree)
+    except (SyntaxError, ValueError, TypeError, MemoryError, RecursionError) as exc:
+        raise ValueError(problem) from exc
+    if isinstance(value, dict):
+        return value
+    raise ValueError(problem)
+
+
+def _check_names(value: Any, where: str) -> None:
+    items = value if isinstance(value, list) else [value]
+    for item in items:
+        names = list(item) if isinstance(item, dict) else [item]
+        for name in names:
+            if name not in SAFE_WRAPPERS:
+                raise ValueError(
+                    f"{where} names {name!r}, which is not one of the wrappers a downloaded config may use "
+                    f"({', '.join(sorted(SAFE_WRAPPERS))}); pass --trust-remote-code if you trust the run"
+                )
+        if isinstance(item, dict) and not all(isinstance(v, dict) or v is None for v in item.values()):
+            raise ValueError(f"{where}: the arguments of {list(item)} are not a mapping")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_normalize_value(key: str, item: Any, where: str) -> None:
+    """One keyword argument of ``VecNormalize`` from a config: its type and range."""
+    expected = NORMALIZE_KWARGS[key]
+    if not isinstance(item, expected) or (expected is not bool and isinstance(item, bool)):
+        raise ValueError(f"{where}: {key}={item!r} is not of the type VecNormalize takes ({expected})")
+    if isinstance(item, list):
+        if not all(isinstance(k, str) for k in item):
+            raise ValueError(f"{where}: {key}={item!r} must be a list of observation keys")
+    elif not isinstance(item, bool):
+        number = float(item)  # type: ignore[arg-type]  # an int or a float, checked above
+        if not math.isfinite(number):
+            raise ValueError(f"{where}: {key}={item!r} must be a finite number")
+        if key == "gamma" and not 0 <= number <= 1:
+            raise ValueError(f"{where}: gamma={item!r} must be in [0, 1]")
+        if key != "gamma" and not number > 0:
+            raise ValueError(f"{where}: {key}={item!r} must be > 0")
+
+
+def normalize_kwargs(value: Any, where: str) -> dict[str, Any] | bool:
+    """A config's ``normalize`` as plain data: a bool, or a dict of known ``VecNormalize`` keyword arguments.
+
+    rl-zoo writes it as a bool, a dict, or a string ``"dict(norm_obs=True, norm_reward=False)"`` that rl_zoo3
+    evaluates; the string is parsed here for keyword literals only.
+
+    :param value: the config's value.
+    :param where: the file and key, for the messages.
+    :return: the bool or the dict.
+    :raises ValueError: for another type, a string that is not a dict of literals, an unknown key or a bad value.
+    """
+    if value is None or isinstance(value, bool):
+        return bool(value)
+    kwargs = _literal_dict(value, where) if isinstance(value, str) else value
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"{where} is {value!r}: it must be true/false or a dict of VecNormalize arguments")
+    for key, item in kwargs.items():
+        if key not in NORMALIZE_KWARGS:
+            raise ValueError(f"{where} sets {key!r}, which is not one of VecNormalize's {sorted(NORMALIZE_KWARGS)}")
+        _check_normalize_value(key, item, where)
+    return dict(kwargs)
+
+
+def sanitize_config(config: Any, where: str = CONFIG_FILE) -> dict[str, Any]:
+    """Check an rl-zoo ``config.yml`` (read by :func:`read_plain_yaml`) for what rl_zoo3 would execute or what
+    would exhaust memory when the env is built, and return it as plain data.
+
+    - ``normalize``: see :func:`normalize_kwargs` (returned as a bool or a dict);
+    - ``env_wrapper``, ``vec_env_wrapper``, ``callback``: names from :data:`SAFE_WRAPPERS` only;
+    - ``frame_stack``, ``n_envs``: integers in :data:`CONFIG_INT_RANGES`; ``n_timesteps``: a finite number > 0;
+      ``policy``: a name; ``env_kwargs``: a mapping.
+
+    :param config: the data.
+    :param where: the file, for the messages.
+    :return: the config, with ``normalize`` a bool or a dict.
+    :raises ValueError: naming the file and the key.
+    """
+    if config is None:
+        return {}
+    if not isinstance(config, dict):
+        raise ValueError(f"{where} holds a {type(config).__name__}, not a mapping of hyperparameters")
+    config = dict(config)
+    if "normalize" in config:
+        config["normalize"] = normalize_kwargs(config["normalize"], f"{where}: normalize")
+    for key in ("env_wrapper", "vec_env_wrapper", "callback"):
+        if config.get(key) is not None:
+            _check_names(config[key], f"{where}: {key}")
+    for key, (low, high) in CONFIG_INT_RANGES.items():
+        value = config.get(key)
+        if value is None or value is False:
+            continue
+        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+            raise ValueError(f"{where}: {key}={value!r} must be an integer in [{low}, {high}]")
+    if "n_timesteps" in config and not (_number(config["n_timesteps"]) and config["n_timesteps"] > 0):
+        raise ValueError(f"{where}: n_timesteps={config['n_timesteps']!r} must be a finite number > 0")
+    if "policy" in config and not isinstance(config["policy"], str):
+        raise ValueError(f"{where}: policy={config['policy']!r} must be the name of a policy")
+    if config.get("env_kwargs") is not None and not isinstance(config["env_kwargs"], dict):
+        raise ValueError(f"{where}: env_kwargs={config['env_kwargs']!r} must be a mapping")
+    return config
 
 
 def _vec_normalize_state(vec_normalize: VecNormalize) -> dict[str, Any]:
@@ -122,35 +378,163 @@ def _vec_normalize_state(vec_normalize: VecNormalize) -> dict[str, Any]:
     return {"format": "sb3_policysearch.vec_normalize", "state": encode(state)}
 
 
-def load_vec_normalize(path: str | pathlib.Path, venv: VecEnv) -> VecNormalize:
-    """Wrap ``venv`` in a ``VecNormalize`` with the statistics of a ``vec_normalize.json`` (frozen, returns not
-    normalised: for evaluation).
+def save_vec_normalize(vec_normalize: VecNormalize, path: str | pathlib.Path) -> pathlib.Path:
+    """Write the statistics of a ``VecNormalize`` as a pickle-free ``vec_normalize.json``.
 
-    :param path: the JSON file written by :func:`package_to_hub`.
-    :param venv: the env to wrap.
-    :return: the wrapped env.
+    :param vec_normalize: the env.
+    :param path: the file.
+    :return: the path.
     """
-    return _frozen_vec_normalize(json.loads(pathlib.Path(path).read_text()), venv, str(path))
+    path = pathlib.Path(path)
+    path.write_text(json.dumps(_vec_normalize_state(vec_normalize), allow_nan=False))
+    return path
 
 
-def _frozen_vec_normalize(document: dict[str, Any], venv: VecEnv, where: str) -> VecNormalize:
-    """The ``VecNormalize`` of a :func:`_vec_normalize_state` document around ``venv``, frozen."""
-    if document.get("format") != "sb3_policysearch.vec_normalize":
+def load_vec_normalize(path: str | pathlib.Path, venv: VecEnv, training: bool = False) -> VecNormalize:
+    """Wrap ``venv`` in a ``VecNormalize`` with the statistics of a ``vec_normalize.json``, checked against
+    ``venv``'s observation space.
+
+    :param path: the JSON file written by :func:`save_vec_normalize` (or :func:`package_to_hub`).
+    :param venv: the env to wrap.
+    :param training: keep updating the statistics and normalise rewards as saved (to continue training); by
+        default frozen, returns not normalised: for evaluation.
+    :return: the wrapped env.
+    :raises ValueError: naming the file and the field, for a file of another format, statistics whose shapes do
+        not fit the observation space, a ``clip_obs`` that is not > 0, a non-finite or non-positive variance.
+    """
+    path = pathlib.Path(path)
+    raw = _read_capped(path, JSON_MAX_BYTES, "a vec_normalize.json", "sb3_policysearch.hub.JSON_MAX_BYTES")
+    try:
+        document = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"{path} is not a valid JSON file ({type(exc).__name__}: {exc})") from exc
+    return _vec_normalize(document, venv, str(path), training)
+
+
+def _check_rms(rms: Any, shape: tuple[int, ...], where: str) -> None:
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    if not isinstance(rms, RunningMeanStd):
+        raise ValueError(f"{where} is a {type(rms).__name__}, not running statistics (mean, var, count)")
+    for field in ("mean", "var"):
+        value = getattr(rms, field, None)
+        if not (isinstance(value, (np.ndarray, np.number)) and np.issubdtype(value.dtype, np.number)):
+            raise ValueError(f"{where}.{field} is not a numeric array")
+        if value.shape != shape:
+            raise ValueError(f"{where}.{field} has shape {value.shape}; the env's observations have shape {shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{where}.{field} holds non-finite values")
+    if not np.all(rms.var > 0):
+        raise ValueError(f"{where}.var holds variances <= 0 (min {float(np.min(rms.var))})")
+    if not (_number(rms.count) and rms.count > 0):
+        raise ValueError(f"{where}.count={rms.count!r} must be a finite number > 0")
+
+
+def _check_vec_normalize_state(state: Any, venv: VecEnv, where: str) -> None:
+    """The fields of a decoded ``vec_normalize.json`` state: types, ranges, and shapes against ``venv``."""
+    from gymnasium import spaces
+
+    if not isinstance(state, dict):
+        raise ValueError(f"{where}: state is not a mapping")
+    missing = {"obs_rms", "ret_rms", "clip_obs", "clip_reward", "norm_obs", "gamma", "epsilon"} - set(state)
+    if missing:
+        raise ValueError(f"{where}: state lacks {sorted(missing)}")
+    if not isinstance(state["norm_obs"], bool):
+        raise ValueError(f"{where}: state.norm_obs={state['norm_obs']!r} is not true/false")
+    for key in ("clip_obs", "clip_reward", "epsilon"):
+        if not (_number(state[key]) and state[key] > 0):
+            raise ValueError(f"{where}: state.{key}={state[key]!r} must be a finite number > 0")
+    if not (_number(state["gamma"]) and 0 <= state["gamma"] <= 1):
+        raise ValueError(f"{where}: state.gamma={state['gamma']!r} must be in [0, 1]")
+    _check_rms(state["ret_rms"], (), f"{where}: state.ret_rms")
+    space = venv.observation_space
+    keys = state.get("norm_obs_keys")
+    if isinstance(space, spaces.Dict):
+        if not (isinstance(keys, list) and all(isinstance(k, str) for k in keys)):
+            raise ValueError(f"{where}: state.norm_obs_keys={keys!r} must list the keys of the env's Dict observations")
+        if not isinstance(state["obs_rms"], dict) or sorted(state["obs_rms"]) != sorted(keys):
+            raise ValueError(f"{where}: state.obs_rms must hold statistics for exactly the keys {keys}")
+        for key in keys:
+            if key not in space.spaces:
+                raise ValueError(f"{where}: state.norm_obs_keys names {key!r}; the env has {list(space.spaces)}")
+            _check_rms(state["obs_rms"][key], tuple(space.spaces[key].shape or ()), f"{where}: state.obs_rms[{key!r}]")
+    else:
+        _check_rms(state["obs_rms"], tuple(space.shape or ()), f"{where}: state.obs_rms")
+
+
+def _vec_normalize(document: Any, venv: VecEnv, where: str, training: bool = False) -> VecNormalize:
+    """The ``VecNormalize`` of a :func:`_vec_normalize_state` document around ``venv``, checked (frozen unless
+    ``training``)."""
+    if not isinstance(document, dict) or document.get("format") != "sb3_policysearch.vec_normalize":
         raise ValueError(f"{where} is not a vec_normalize.json written by sb3_policysearch")
-    state = decode(document["state"])
+    try:
+        state = decode(document.get("state"))
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, RecursionError) as exc:
+        raise ValueError(f"{where}: the state cannot be read ({type(exc).__name__}: {exc})") from exc
+    _check_vec_normalize_state(state, venv, where)
+    norm_reward = state.get("norm_reward", False)
     wrapped = VecNormalize(
         venv,
-        training=False,
+        training=training,
         norm_obs=state["norm_obs"],
-        norm_reward=False,
-        clip_obs=state["clip_obs"],
-        clip_reward=state["clip_reward"],
-        gamma=state["gamma"],
-        epsilon=state["epsilon"],
-        norm_obs_keys=state["norm_obs_keys"],
+        norm_reward=bool(norm_reward) if training else False,
+        clip_obs=float(state["clip_obs"]),
+        clip_reward=float(state["clip_reward"]),
+        gamma=float(state["gamma"]),
+        epsilon=float(state["epsilon"]),
+        norm_obs_keys=state.get("norm_obs_keys"),
     )
     wrapped.obs_rms, wrapped.ret_rms = state["obs_rms"], state["ret_rms"]
     return wrapped
+
+
+def extract_metrics(archive_path: str | pathlib.Path, folder: str | pathlib.Path) -> list[pathlib.Path]:
+    """Unpack the monitor files and ``evaluations.npz`` of a ``train_eval_metrics.zip`` into ``folder``.
+
+    Only plain names ending in ``.csv`` / ``.npz`` are written (no paths); the members' declared sizes are checked
+    against :data:`METRICS_MAX_BYTES` and their number against :data:`METRICS_MAX_MEMBERS` before anything is
+    unpacked, and each member is copied in bounded chunks, never beyond its declared size.
+
+    :param archive_path: the zip.
+    :param folder: where to write them.
+    :return: the files written.
+    :raises ValueError: naming the file, for a zip bomb or a file that is not a zip.
+    """
+    archive_path, folder = pathlib.Path(archive_path), pathlib.Path(folder)
+    try:
+        archive = zipfile.ZipFile(archive_path)
+    except zipfile.BadZipFile as exc:
+        raise ValueError(f"{archive_path} is not a zip file") from exc
+    written = []
+    with archive:
+        members = [
+            info
+            for info in archive.infolist()
+            if pathlib.PurePosixPath(info.filename).name == info.filename and info.filename.endswith((".csv", ".npz"))
+        ]
+        if len(archive.infolist()) > METRICS_MAX_MEMBERS:
+            raise ValueError(
+                f"{archive_path} has {len(archive.infolist())} members; a metrics archive has at most "
+                f"{METRICS_MAX_MEMBERS} (sb3_policysearch.hub.METRICS_MAX_MEMBERS)"
+            )
+        declared = sum(info.file_size for info in members)
+        if declared > METRICS_MAX_BYTES:
+            largest = max(members, key=lambda info: info.file_size)
+            raise ValueError(
+                f"{archive_path} unpacks to {declared} bytes ({largest.filename}: {largest.file_size}), more than "
+                f"{METRICS_MAX_BYTES} (a zip bomb?; raise sb3_policysearch.hub.METRICS_MAX_BYTES if you trust it)"
+            )
+        for info in members:
+            target = folder / info.filename
+            left = info.file_size
+            with archive.open(info) as source, open(target, "wb") as out:
+                while chunk := source.read(min(1 << 20, left + 1)):
+                    left -= len(chunk)
+                    if left < 0:
+                        raise ValueError(f"{archive_path}: {info.filename} unpacks beyond its declared size")
+                    out.write(chunk)
+            written.append(target)
+    return written
 
 
 def _model_card(algo: str, cls_name: str, env_id: str, repo_id: str, results: dict[str, Any], config: Any) -> str:
@@ -221,7 +605,7 @@ def load_vec_normalize_from(source: VecNormalize, venv: VecEnv) -> VecNormalize:
     :param venv: the env to wrap.
     :return: the wrapped env.
     """
-    return _frozen_vec_normalize(_vec_normalize_state(source), venv, "the training VecNormalize")
+    return _vec_normalize(_vec_normalize_state(source), venv, "the training VecNormalize")
 
 
 def package_to_hub(
@@ -274,11 +658,21 @@ def package_to_hub(
             config = read_plain_yaml(params / CONFIG_FILE)
         if (params / ARGS_FILE).is_file():
             args = read_plain_yaml(params / ARGS_FILE)
-        with zipfile.ZipFile(out / METRICS_FILE, "w") as archive:
+        with zipfile.ZipFile(out / METRICS_FILE, "w", compression=zipfile.ZIP_DEFLATED) as archive:
             for item in sorted(run.glob("*.csv")) + sorted(run.glob("evaluations.npz")):
                 archive.write(item, arcname=item.name)
+    if not isinstance(config, dict):
+        config = {}
     if not isinstance(args, dict):
         args = {}
+    normalize = model.get_vec_normalize_env()
+    if normalize is not None and not config.get("normalize"):
+        # rl_zoo3's enjoy applies the statistics only when the config says so: without it, the shared model would
+        # be scored on raw observations
+        config = {
+            **config,
+            "normalize": {"norm_obs": bool(normalize.norm_obs), "norm_reward": bool(normalize.norm_reward)},
+        }
     args.setdefault("env_kwargs", None)  # rl_zoo3's enjoy reads this key
     if env_kwargs is None:
         env_kwargs = args["env_kwargs"] or {}
@@ -287,7 +681,6 @@ def package_to_hub(
     (out / ENV_KWARGS_FILE).write_text(yaml.safe_dump(env_kwargs))
 
     eval_env: VecEnv = make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs)
-    normalize = model.get_vec_normalize_env()
     if (
         normalize is None
         and log_path is not None
@@ -299,7 +692,7 @@ def package_to_hub(
             stacklevel=2,
         )
     if normalize is not None:
-        (out / VEC_NORMALIZE_JSON).write_text(json.dumps(_vec_normalize_state(normalize)))
+        save_vec_normalize(normalize, out / VEC_NORMALIZE_JSON)
         normalize.save(str(out / VEC_NORMALIZE_PICKLE))
         eval_env = load_vec_normalize(out / VEC_NORMALIZE_JSON, eval_env)
     mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=deterministic)

@@ -5,20 +5,20 @@
 
 Unlike ``rl_zoo3.load_from_hub``, nothing is copied as downloaded: the model must load with
 :func:`sb3_policysearch.hub.load_checkpoint` (no unpickling), ``config.yml`` / ``args.yml`` / ``env_kwargs.yml``
-are read as plain YAML and written anew (rl_zoo3 reads them with its unsafe loader), ``normalize`` strings (which
-rl_zoo3 ``eval``s) must be a ``dict(...)`` of literals, wrappers must come from known packages, and the
-``vecnormalize.pkl`` that rl_zoo3's enjoy reads is written here from the repository's ``vec_normalize.json``.
+are read as plain, size-capped YAML, checked (:func:`sb3_policysearch.hub.sanitize_config`: ``normalize`` strings,
+which rl_zoo3 ``eval``s, must be a ``dict(...)`` of literals, wrappers must come from known packages,
+``frame_stack`` and ``n_envs`` must be small integers) and written anew; the normalisation statistics are
+checked against the env and written as ``vec_normalize.json`` (and as the ``vecnormalize.pkl`` that rl_zoo3's own
+enjoy reads); ``train_eval_metrics.zip`` is unpacked only within declared, capped sizes.
 ``repo`` may be a local folder (``-orga`` then names its parent), and ``HF_HUB_OFFLINE=1`` reads the local cache.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import os
 import pathlib
-import zipfile
-from typing import Any
+import shutil
 
 import yaml
 
@@ -28,78 +28,23 @@ from sb3_policysearch.hub import (
     CONFIG_FILE,
     ENV_KWARGS_FILE,
     METRICS_FILE,
+    SAFE_WRAPPERS,
     VEC_NORMALIZE_JSON,
+    VEC_NORMALIZE_PICKLE,
+    UnsafeCheckpointError,
+    extract_metrics,
     fetch_file,
     load_checkpoint,
     load_vec_normalize,
     model_name,
     read_plain_yaml,
+    sanitize_config,
+    save_vec_normalize,
 )
 from sb3_policysearch.hub import env_name as hub_env_name
+from sb3_policysearch.zoo import RUN_VEC_NORMALIZE_JSON, RUN_VEC_NORMALIZE_PICKLE, TRUST_HELP, zoo_algorithm
 
-#: wrappers a downloaded config may name (rl_zoo3 instantiates them with the config's arguments): ones that only
-#: transform observations, actions or time, and write no files
-SAFE_WRAPPERS = frozenset(
-    {
-        "gymnasium.wrappers.TimeLimit",
-        "gymnasium.wrappers.ClipAction",
-        "gymnasium.wrappers.RescaleAction",
-        "gymnasium.wrappers.FlattenObservation",
-        "gymnasium.wrappers.FrameStackObservation",
-        "gymnasium.wrappers.GrayscaleObservation",
-        "gymnasium.wrappers.ResizeObservation",
-        "stable_baselines3.common.atari_wrappers.AtariWrapper",
-        "rl_zoo3.wrappers.TimeFeatureWrapper",
-        "rl_zoo3.wrappers.FrameSkip",
-        "rl_zoo3.wrappers.HistoryWrapper",
-        "rl_zoo3.wrappers.DelayedRewardWrapper",
-        "stable_baselines3.common.vec_env.VecFrameStack",
-        "stable_baselines3.common.vec_env.VecTransposeImage",
-    }
-)
-
-
-def _literal_dict(text: str, key: str) -> dict[str, Any]:
-    """``"dict(a=1, b=True)"`` (or a dict literal) as a dict, accepting literals only."""
-    try:
-        tree = ast.parse(text, mode="eval").body
-        if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name) and tree.func.id == "dict" and not tree.args:
-            return {str(k.arg): ast.literal_eval(k.value) for k in tree.keywords}
-        value = ast.literal_eval(tree)
-        if isinstance(value, dict):
-            return value
-    except (SyntaxError, ValueError) as exc:
-        raise ValueError(f"the config's {key} {text!r} is not a dict of literals") from exc
-    raise ValueError(f"the config's {key} {text!r} is not a dict of literals")
-
-
-def _check_names(value: Any, key: str) -> None:
-    items = [value] if isinstance(value, (str, dict)) else list(value) if isinstance(value, list) else [value]
-    for item in items:
-        names = list(item) if isinstance(item, dict) else [item]
-        for name in names:
-            if name not in SAFE_WRAPPERS:
-                raise ValueError(
-                    f"the config's {key} names {name!r}, which is not one of the wrappers a downloaded config may use "
-                    f"({', '.join(sorted(SAFE_WRAPPERS))}); pass --trust-remote-code if you trust the repository"
-                )
-
-
-def sanitize_config(config: Any) -> dict[str, Any]:
-    """Check a downloaded ``config.yml`` for what rl_zoo3 would execute, and return it as plain data.
-
-    :param config: the data read by :func:`sb3_policysearch.hub.read_plain_yaml`.
-    :return: the config, with ``normalize`` as a dict.
-    :raises ValueError: for a ``normalize`` that is not a dict of literals, or a wrapper or callback that is not
-        in :data:`SAFE_WRAPPERS`.
-    """
-    config = dict(config or {})
-    if isinstance(config.get("normalize"), str):
-        config["normalize"] = _literal_dict(config["normalize"], "normalize")
-    for key in ("env_wrapper", "vec_env_wrapper", "callback"):
-        if config.get(key) is not None:
-            _check_names(config[key], key)
-    return config
+__all__ = ["SAFE_WRAPPERS", "download", "main", "sanitize_config"]
 
 
 def download(
@@ -130,31 +75,56 @@ def download(
     repo = str(local) if local.is_dir() else f"{organization}/{name}"
     checkpoint = fetch_file(repo, f"{name}.zip", None, None)
     assert checkpoint is not None
-    model = load_checkpoint(checkpoint, algo=algo, trust_remote_code=trust_remote_code)
+    model = load_checkpoint(checkpoint, algo=zoo_algorithm(algo), trust_remote_code=trust_remote_code)
     env_name = hub_env_name(env_id)
+    files = {}
+    for filename in (CONFIG_FILE, ARGS_FILE, ENV_KWARGS_FILE):  # all read and checked before anything is written
+        path = fetch_file(repo, filename, None, None, required=filename == CONFIG_FILE)
+        data = read_plain_yaml(path) if path is not None else {}
+        if filename == CONFIG_FILE and not trust_remote_code:
+            data = sanitize_config(data, f"{repo}/{CONFIG_FILE}")
+        if filename != CONFIG_FILE and not isinstance(data, dict | None):
+            raise ValueError(f"{repo}/{filename} holds a {type(data).__name__}, not a mapping")
+        if filename == ARGS_FILE:
+            data = {**(data or {}), "env_kwargs": (data or {}).get("env_kwargs")}
+        files[filename] = data
+    normalize = None
+    stats = fetch_file(repo, VEC_NORMALIZE_JSON, None, None, required=False)
+    if stats is not None:
+        normalize = load_vec_normalize(stats, make_vec_env(env_id, n_envs=1))
+    else:
+        pickled = fetch_file(repo, VEC_NORMALIZE_PICKLE, None, None, required=False)
+        if pickled is not None and not trust_remote_code:
+            raise UnsafeCheckpointError(
+                f"{repo} holds its normalisation statistics only as {VEC_NORMALIZE_PICKLE}, and unpickling it runs "
+                "code from the file (without them the model would be scored on raw observations). Pass "
+                "--trust-remote-code if you trust the repository."
+            )
+        if pickled is not None:
+            from stable_baselines3.common.vec_env import VecNormalize
+
+            normalize = VecNormalize.load(str(pickled), make_vec_env(env_id, n_envs=1))
+    if normalize is not None and isinstance(files[CONFIG_FILE], dict) and not files[CONFIG_FILE].get("normalize"):
+        # a repository packaged without its config: the statistics are there, so enjoy must apply them
+        files[CONFIG_FILE]["normalize"] = {"norm_obs": bool(normalize.norm_obs), "norm_reward": False}
+    metrics = fetch_file(repo, METRICS_FILE, None, None, required=False)
+
     exp_id = exp_id or get_latest_run_id(os.path.join(folder, algo), env_name) + 1
     run = pathlib.Path(folder) / algo / f"{env_name}_{exp_id}"
     params = run / env_name
     params.mkdir(parents=True, exist_ok=False)
-    model.save(run / f"{env_name}.zip")  # written anew: the downloaded zip's pickled entries are not copied
-    for filename in (CONFIG_FILE, ARGS_FILE, ENV_KWARGS_FILE):
-        path = fetch_file(repo, filename, None, None, required=filename == CONFIG_FILE)
-        data = read_plain_yaml(path) if path is not None else {}
-        if filename == CONFIG_FILE and not trust_remote_code:
-            data = sanitize_config(data)
-        if filename == ARGS_FILE:
-            data = {**(data if isinstance(data, dict) else {}), "env_kwargs": (data or {}).get("env_kwargs")}
-        (params / filename).write_text(yaml.safe_dump(data))
-    stats = fetch_file(repo, VEC_NORMALIZE_JSON, None, None, required=False)
-    if stats is not None:
-        load_vec_normalize(stats, make_vec_env(env_id, n_envs=1)).save(str(params / "vecnormalize.pkl"))
-    metrics = fetch_file(repo, METRICS_FILE, None, None, required=False)
-    if metrics is not None:
-        with zipfile.ZipFile(metrics) as archive:
-            for member in archive.namelist():
-                plain = pathlib.PurePosixPath(member).name == member and member.endswith((".csv", ".npz"))
-                if plain:
-                    (run / member).write_bytes(archive.read(member))
+    try:
+        model.save(run / f"{env_name}.zip")  # written anew: the downloaded zip's pickled entries are not copied
+        for filename, data in files.items():
+            (params / filename).write_text(yaml.safe_dump(data))
+        if normalize is not None:
+            save_vec_normalize(normalize, params / RUN_VEC_NORMALIZE_JSON)
+            normalize.save(str(params / RUN_VEC_NORMALIZE_PICKLE))  # for rl_zoo3's own enjoy
+        if metrics is not None:
+            extract_metrics(metrics, run)
+    except BaseException:
+        shutil.rmtree(run, ignore_errors=True)  # no half run folder that enjoy would pick as the latest
+        raise
     return run
 
 
@@ -171,7 +141,7 @@ def main(argv: list[str] | None = None) -> pathlib.Path:
     parser.add_argument("-f", "--folder", default="logs")
     parser.add_argument("-name", "--repo-name", default=None)
     parser.add_argument("--exp-id", type=int, default=0, help="run number (0: the next free one)")
-    parser.add_argument("--trust-remote-code", action="store_true", help="allow unpickling and unchecked configs")
+    parser.add_argument("--trust-remote-code", action="store_true", help=TRUST_HELP)
     args = parser.parse_args(argv)
     ensure_registered(args.env)
     run = download(

@@ -2,14 +2,18 @@
 
 Same flags as ``python -m rl_zoo3.train`` (``--algo``, ``--env``, ``-conf``, ``-n``, ``--seed``, ``--eval-freq``,
 ``--save-freq``, ``-f logs/``, ``-optimize``, ``--n-trials``, ...); without ``-conf`` an algorithm of this package
-reads the shipped ``zoo_configs/<algo>.yml``. Runs land in rl-zoo's ``logs/<algo>/<env>_<n>/`` layout.
+reads the shipped ``zoo_configs/<algo>.yml``. Runs land in rl-zoo's ``logs/<algo>/<env>_<n>/`` layout, with the
+normalisation statistics also as a pickle-free ``vec_normalize.json``. ``-i model.zip`` (continue training)
+loads the model with :func:`sb3_policysearch.hub.load_checkpoint` and its statistics from ``vec_normalize.json``;
+``--trust-remote-code`` allows a checkpoint, ``vecnormalize.pkl`` or ``replay_buffer.pkl`` that needs
+unpickling.
 """
 
 from __future__ import annotations
 
 import sys
 
-from sb3_policysearch.zoo import register_env_of, register_with_zoo, run_zoo_command, with_default_config
+from sb3_policysearch.zoo import train_main
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -17,12 +21,7 @@ def main(argv: list[str] | None = None) -> None:
 
     :param argv: command-line arguments (default ``sys.argv[1:]``).
     """
-    register_with_zoo()
-    from rl_zoo3.train import train
-
-    args = with_default_config(sys.argv[1:] if argv is None else argv)
-    register_env_of(args)
-    run_zoo_command(train, args)
+    train_main(sys.argv[1:] if argv is None else list(argv))
 
 
 if __name__ == "__main__":
