@@ -226,14 +226,18 @@ def test_unencodable_values_are_named_and_can_be_supplied(tmp_path):
     np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
 
 
-def test_sb3_checkpoints_need_trust(tmp_path):
-    ppo = PPO("MlpPolicy", "Pendulum-v1", n_steps=64, seed=0)
-    ppo.save(tmp_path / "ppo.zip")
+def test_sb3_checkpoints_of_other_algorithms_need_trust(tmp_path):
+    """SB3's own PPO/A2C/SAC/TD3/DQN zips load pickle-free (tests/test_sb3_zips.py); any other SB3 algorithm's zip
+    has no pickle-free form and needs trust."""
+    from sb3_contrib import ARS
+
+    ars = ARS("LinearPolicy", "Pendulum-v1", n_delta=2, seed=0)
+    ars.save(tmp_path / "ars.zip")
     with pytest.raises(UnsafeCheckpointError, match="not saved by sb3_policysearch"):
-        load_checkpoint(tmp_path / "ppo.zip", algo=PPO)
-    loaded = load_checkpoint(tmp_path / "ppo.zip", algo=PPO, trust_remote_code=True)
+        load_checkpoint(tmp_path / "ars.zip", algo=ARS)
+    loaded = load_checkpoint(tmp_path / "ars.zip", algo=ARS, trust_remote_code=True)
     obs = np.zeros((1, 3), dtype=np.float32)
-    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], ppo.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], ars.predict(obs, deterministic=True)[0])
 
 
 @pytest.mark.parametrize(

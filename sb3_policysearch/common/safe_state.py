@@ -11,10 +11,14 @@ zip runs arbitrary code under ``PPO.load``. The algorithms of this package write
 - the fixed list :data:`SAFE_OBJECT_TYPES` (schedules, running statistics), rebuilt from their attributes;
 - numpy arrays of numeric dtypes, numpy bit generators, Gymnasium spaces.
 
-Nothing is imported to decode: classes are looked up in modules already imported, by their own module and
-qualified name, and must be torch modules, optimizers or spaces; attribute names may not shadow what a class
-defines. Types are kept exactly (a ``defaultdict`` or a named tuple is not silently made a dict or a tuple: it
-has no encoding). What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"``
+Nothing is imported to decode: classes are looked up in the namespaces (``vars``) of modules already imported, by
+their own module and qualified name (never through a module's ``__getattr__``, which in torch imports submodules
+lazily), and must be torch modules, optimizers or spaces; attribute names may not shadow what a class defines.
+Documents nested deeper than :data:`MAX_NESTING_DEPTH` and malformed values (wrong types, bad base64, shapes that do
+not fit their data) are refused with a ``ValueError`` that names the value's path.
+
+Types are kept exactly (a ``defaultdict`` or a named tuple is not silently made a dict or a tuple: it has no
+encoding). What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"``
 field, so that :func:`sb3_policysearch.common.checkpoint.load_checkpoint` can name it instead of guessing. The
 weights stay in SB3's ``.pth`` entries, which SB3 itself reads with ``torch.load(weights_only=True)``.
 """
@@ -34,11 +38,14 @@ from gymnasium import spaces
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "MAX_NESTING_DEPTH",
     "SAFE_CLASS_MODULES",
     "STATE_ENTRY",
     "UnencodableError",
+    "check_nesting",
     "decode",
     "encode",
+    "resolve_class",
     "shadows_class_member",
 ]
 
@@ -60,6 +67,10 @@ SAFE_OBJECT_TYPES = (
 )
 _BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 _TAG = "__t__"
+#: deepest nesting of containers a document may have (the encodings of this package nest a few levels)
+MAX_NESTING_DEPTH = 100
+#: most dimensions an encoded array may have
+_MAX_NDIM = 32
 
 
 class UnencodableError(TypeError):
@@ -77,8 +88,10 @@ def _safe_module(module: str) -> bool:
 def _resolve(name: str) -> type:
     """The class ``module:qualname`` from an already imported module, by its own module and qualified name.
 
-    Nothing is imported (importing a module runs it) and no re-export is followed: the class found must report
-    exactly this module and qualified name, reached through classes only.
+    Nothing is imported (importing a module runs it): names are looked up in ``vars()`` of the module and of the
+    enclosing classes only, so that no module-level ``__getattr__`` (torch imports submodules lazily through one)
+    and no descriptor runs. No re-export is followed: the class found must report exactly this module and
+    qualified name, reached through classes only.
     """
     module_name, _, qualname = name.partition(":")
     module = sys.modules.get(module_name)
@@ -87,11 +100,13 @@ def _resolve(name: str) -> type:
             f"the checkpoint names {name!r} from the module {module_name!r}, which is not imported; import it "
             "yourself if you trust it, or pass the value with custom_objects={...}"
         )
-    obj: Any = module
+    namespace: dict[str, Any] = vars(module)
+    obj: Any = None
     for part in qualname.split("."):
-        obj = getattr(obj, part, None)
+        obj = namespace.get(part)
         if not isinstance(obj, type):
             raise ValueError(f"the checkpoint names {name!r}, which is not a class of {module_name}")
+        namespace = dict(vars(obj))
     if obj.__module__ != module_name or obj.__qualname__ != qualname:
         raise ValueError(f"the checkpoint names {name!r}, which is a re-export of {_qualified(obj)}")
     return obj
@@ -112,6 +127,16 @@ def _import_class(name: str) -> type:
     if not issubclass(cls, (th.nn.Module, th.optim.Optimizer, spaces.Space)):
         raise ValueError(f"the checkpoint names {name!r}, which is not a torch module, optimizer or space class")
     return cls
+
+
+def resolve_class(name: str) -> type:
+    """A class that a checkpoint may name as a value (``module:qualname``), resolved without importing anything.
+
+    :param name: ``"module:qualname"``.
+    :return: a torch module, optimizer or space class from :data:`SAFE_CLASS_MODULES`.
+    :raises ValueError: for any other name.
+    """
+    return _import_class(name)
 
 
 def _object_type(name: str) -> type:
@@ -226,82 +251,187 @@ def encode(value: Any) -> Any:
     raise UnencodableError(f"{type(value).__module__}.{type(value).__qualname__} object")
 
 
-def _decode_array(blob: dict[str, Any]) -> np.ndarray:
-    dtype = np.dtype(blob["dtype"])
-    if dtype.kind not in "biufc":
-        raise ValueError(f"the checkpoint holds an array of dtype {dtype}; only numeric arrays are read")
-    raw = base64.b64decode(blob["data"], validate=True)
-    return np.frombuffer(raw, dtype=dtype).reshape(tuple(blob["shape"])).copy()
+def check_nesting(document: Any, where: str, limit: int = MAX_NESTING_DEPTH) -> None:
+    """Refuse a JSON document nested deeper than ``limit`` (iteratively: no recursion on the document).
+
+    :param document: a value read from JSON (dicts, lists, scalars).
+    :param where: the document's name, for the error.
+    :param limit: the deepest nesting allowed.
+    :raises ValueError: naming ``where`` when a container lies deeper than ``limit``.
+    """
+    stack: list[tuple[Any, int]] = [(document, 0)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, (dict, list)):
+            if depth >= limit:
+                raise ValueError(f"{where} is nested deeper than {limit} levels; a checkpoint nests a few")
+            stack.extend((v, depth + 1) for v in (value.values() if isinstance(value, dict) else value))
 
 
-def _decode_space(blob: dict[str, Any]) -> spaces.Space:
+def _field(blob: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    """``blob[key]``, which must be of type ``kind`` (bool is not an int here)."""
+    if key not in blob:
+        raise ValueError(f"{where} has no {key!r} field")
+    value = blob[key]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if not isinstance(value, kinds) or (type(value) is bool and bool not in kinds):
+        raise ValueError(f"{where}: the field {key!r} is {type(value).__name__} {str(value)[:40]!r}, not {kind}")
+    return value
+
+
+def _is_int(value: Any) -> bool:
+    return type(value) is int or (isinstance(value, np.integer) and not isinstance(value, np.bool_))
+
+
+def _items(blob: dict[str, Any], where: str, pairs: bool = False) -> list[Any]:
+    items = _field(blob, "items", list, where)
+    if pairs and not all(isinstance(p, list) and len(p) == 2 for p in items):
+        raise ValueError(f"{where}: 'items' must be a list of [key, value] pairs")
+    return items
+
+
+def _decode_array(blob: Any, where: str) -> np.ndarray:
+    if not isinstance(blob, dict):
+        raise ValueError(f"{where} is not an encoded array")
+    dtype_name = _field(blob, "dtype", str, where)
+    try:
+        dtype = np.dtype(dtype_name)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {dtype_name!r} is not a numpy dtype") from exc
+    if dtype.kind not in "biufc" or dtype.shape != () or dtype.names is not None:
+        raise ValueError(f"{where}: the checkpoint holds an array of dtype {dtype}; only numeric arrays are read")
+    shape = _field(blob, "shape", list, where)
+    if len(shape) > _MAX_NDIM or not all(type(n) is int and n >= 0 for n in shape):
+        raise ValueError(f"{where}: the shape {str(shape)[:80]} is not a list of non-negative ints")
+    count = 1
+    for n in shape:
+        count *= n
+    data = _field(blob, "data", str, where)
+    # the data's length bounds the allocation: compare before decoding (4 base64 characters per 3 bytes)
+    if len(data) != 4 * ((count * dtype.itemsize + 2) // 3):
+        raise ValueError(
+            f"{where}: {len(data)} base64 characters cannot hold the {count} x {dtype.itemsize} bytes that its shape "
+            f"{tuple(shape)} and dtype {dtype} declare"
+        )
+    try:
+        raw = base64.b64decode(data, validate=True)
+    except ValueError as exc:
+        raise ValueError(f"{where}: the array data is not valid base64 ({exc})") from exc
+    if len(raw) != count * dtype.itemsize:
+        raise ValueError(f"{where}: the array data holds {len(raw)} bytes, its shape and dtype declare more or fewer")
+    return np.frombuffer(raw, dtype=dtype).reshape(tuple(shape)).copy()
+
+
+def _decode_space(blob: dict[str, Any], where: str) -> spaces.Space:
     kind = blob[_TAG]
-    if kind == "Box":
-        low, high = _decode_array(blob["low"]), _decode_array(blob["high"])
-        return spaces.Box(low=low, high=high, dtype=low.dtype)
-    if kind == "Discrete":
-        return spaces.Discrete(int(blob["n"]), start=int(blob["start"]))
-    if kind == "MultiDiscrete":
-        nvec = _decode_array(blob["nvec"])
-        return spaces.MultiDiscrete(nvec, dtype=nvec.dtype, start=_decode_array(blob["start"]))
-    if kind == "MultiBinary":
-        return spaces.MultiBinary(decode(blob["n"]))
-    if kind == "Dict":
-        return spaces.Dict({str(k): _decode_space(s) for k, s in blob["spaces"]})
-    return spaces.Tuple([_decode_space(s) for s in blob["spaces"]])
+    try:
+        if kind == "Box":
+            low = _decode_array(_field(blob, "low", dict, where), f"{where}.low")
+            high = _decode_array(_field(blob, "high", dict, where), f"{where}.high")
+            if low.shape != high.shape or low.dtype != high.dtype:
+                raise ValueError(f"{where}: low {low.shape} {low.dtype} and high {high.shape} {high.dtype} differ")
+            return spaces.Box(low=low, high=high, dtype=low.dtype)
+        if kind == "Discrete":
+            return spaces.Discrete(_field(blob, "n", int, where), start=_field(blob, "start", int, where))
+        if kind == "MultiDiscrete":
+            nvec = _decode_array(_field(blob, "nvec", dict, where), f"{where}.nvec")
+            start = _decode_array(_field(blob, "start", dict, where), f"{where}.start")
+            return spaces.MultiDiscrete(nvec, dtype=nvec.dtype, start=start)
+        if kind == "MultiBinary":
+            n = _decode(blob.get("n"), f"{where}.n")
+            if not (type(n) is int or (isinstance(n, (list, tuple, np.ndarray)) and all(_is_int(k) for k in n))):
+                raise ValueError(f"{where}: 'n' must be an int or a sequence of ints")
+            return spaces.MultiBinary(n)
+        if kind == "Dict":
+            pairs = _field(blob, "spaces", list, where)
+            if not all(isinstance(p, list) and len(p) == 2 and isinstance(p[0], str) for p in pairs):
+                raise ValueError(f"{where}: 'spaces' must be a list of [name, space] pairs")
+            return spaces.Dict({k: _decode_space_value(s, f"{where}[{k!r}]") for k, s in pairs})
+        items = _field(blob, "spaces", list, where)
+        return spaces.Tuple([_decode_space_value(s, f"{where}[{i}]") for i, s in enumerate(items)])
+    except (TypeError, AssertionError, OverflowError, ValueError) as exc:  # gymnasium's own checks of the values
+        if str(exc).startswith(where):
+            raise
+        raise ValueError(f"{where}: not a valid {kind} space ({exc})") from exc
+
+
+def _decode_space_value(blob: Any, where: str) -> spaces.Space:
+    if not (isinstance(blob, dict) and blob.get(_TAG) in _SPACE_TAGS):
+        raise ValueError(f"{where} is not an encoded space")
+    return _decode_space(blob, where)
 
 
 _SPACE_TAGS = ("Box", "Discrete", "MultiDiscrete", "MultiBinary", "Dict", "Tuple")
 
 
-def decode(blob: Any) -> Any:
+def decode(blob: Any, where: str = "the checkpoint") -> Any:
     """Invert :func:`encode`.
 
     :param blob: an encoding read from JSON.
+    :param where: the value's name (a path such as ``"attributes['search']"``), for errors.
     :return: the value.
-    :raises ValueError: for a tag or a class that a checkpoint may not hold.
+    :raises ValueError: for a tag or a class that a checkpoint may not hold, a document nested deeper than
+        :data:`MAX_NESTING_DEPTH`, or a malformed value; the message names the value's path.
     """
+    check_nesting(blob, where)
+    return _decode(blob, where)
+
+
+def _decode(blob: Any, where: str) -> Any:
     if isinstance(blob, list):
-        return [decode(v) for v in blob]
+        return [_decode(v, f"{where}[{i}]") for i, v in enumerate(blob)]
     if not isinstance(blob, dict):
         return blob
     kind = blob.get(_TAG)
     if kind is None:
-        return {k: decode(v) for k, v in blob.items()}
+        return {k: _decode(v, f"{where}[{k!r}]") for k, v in blob.items()}
     if kind == "float":
-        if blob["value"] not in ("inf", "-inf", "nan"):
-            raise ValueError(f"bad float {blob['value']!r} in the checkpoint")
-        return float(blob["value"])
+        value = blob.get("value")
+        if value not in ("inf", "-inf", "nan"):
+            raise ValueError(f"{where}: bad float {str(value)[:40]!r} in the checkpoint")
+        return float(value)
     if kind == "ndarray":
-        return _decode_array(blob)
+        return _decode_array(blob, where)
     if kind == "scalar":
-        return _decode_array(blob["array"])[()]
+        array = _decode_array(_field(blob, "array", dict, where), where)
+        if array.ndim != 0:
+            raise ValueError(f"{where}: a scalar must have shape []")
+        return array[()]
     if kind == "tuple":
-        return tuple(decode(v) for v in blob["items"])
+        return tuple(_decode(v, f"{where}[{i}]") for i, v in enumerate(_items(blob, where)))
     if kind == "deque":
-        return collections.deque((decode(v) for v in blob["items"]), maxlen=blob["maxlen"])
-    if kind == "dict":
-        return {decode(k): decode(v) for k, v in blob["items"]}
-    if kind == "odict":
-        return collections.OrderedDict((decode(k), decode(v)) for k, v in blob["items"])
+        maxlen = blob.get("maxlen")
+        if maxlen is not None and not (type(maxlen) is int and maxlen >= 0):
+            raise ValueError(f"{where}: 'maxlen' must be None or a non-negative int")
+        items = (_decode(v, f"{where}[{i}]") for i, v in enumerate(_items(blob, where)))
+        return collections.deque(items, maxlen=maxlen)
+    if kind in ("dict", "odict"):
+        pairs = [(_decode(k, f"{where}.key"), _decode(v, f"{where}[{k!r}]")) for k, v in _items(blob, where, True)]
+        try:
+            return dict(pairs) if kind == "dict" else collections.OrderedDict(pairs)
+        except TypeError as exc:  # an unhashable key
+            raise ValueError(f"{where}: a key is not hashable ({exc})") from exc
     if kind == "generator":
-        name = blob["bit_generator"]
+        name = blob.get("bit_generator")
         if name not in _BIT_GENERATORS:
-            raise ValueError(f"unknown bit generator {name!r} in the checkpoint")
-        bit_generator = getattr(np.random, name)()
-        bit_generator.state = decode(blob["state"])
+            raise ValueError(f"{where}: unknown bit generator {str(name)[:40]!r} in the checkpoint")
+        bit_generator = getattr(np.random, str(name))()
+        try:
+            bit_generator.state = _decode(_field(blob, "state", dict, where), f"{where}.state")
+        except (TypeError, KeyError, OverflowError, ValueError) as exc:
+            raise ValueError(f"{where}: not a {name} state ({exc!r})") from exc
         return np.random.Generator(bit_generator)
     if kind in _SPACE_TAGS:
-        return _decode_space(blob)
+        return _decode_space(blob, where)
     if kind == "class":
-        return _import_class(str(blob["name"]))
+        return _import_class(_field(blob, "name", str, where))
     if kind == "object":
-        cls = _object_type(str(blob["type"]))
-        attributes = decode(blob["attributes"])
+        cls = _object_type(_field(blob, "type", str, where))
+        attributes = _decode(_field(blob, "attributes", dict, where), f"{where}.attributes")
         if not isinstance(attributes, dict):
-            raise ValueError(f"the checkpoint's {cls.__name__} has no attribute dict")
+            raise ValueError(f"{where}: the checkpoint's {cls.__name__} has no attribute dict")
         _check_attribute_names(cls, attributes, cls.__name__)
         obj: Any = object.__new__(cls)
         obj.__dict__.update(attributes)
         return obj
-    raise ValueError(f"unknown tag {kind!r} in the checkpoint")
+    raise ValueError(f"{where}: unknown tag {str(kind)[:40]!r} in the checkpoint")
