@@ -20,19 +20,147 @@ the grid segment by segment and computes, per sample:
 
 and per segment its discounted return ``sum_t gamma^t r_t`` and whether it is a complete episode (started at
 ``t = 0``, ended by the environment).
+
+The checks of what an environment hands an algorithm live here too, shared by the episodic engine and the
+action-based rollouts: :func:`check_observations` and :func:`check_rewards` (one ``np.isfinite`` over the batch
+per step, a clear :class:`NonFiniteEnvDataError` naming the slot and entries otherwise), and the episode step cap
+(:func:`resolve_episode_step_cap`, :class:`EndlessEpisodeError`) for envs whose episodes never end.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
 
-__all__ = ["EpisodeRolloutBuffer", "EpisodeSamples"]
+__all__ = [
+    "DEFAULT_MAX_EPISODE_STEPS",
+    "EndlessEpisodeError",
+    "EpisodeRolloutBuffer",
+    "EpisodeSamples",
+    "NonFiniteEnvDataError",
+    "check_observations",
+    "check_rewards",
+    "endless_episode_error",
+    "resolve_episode_step_cap",
+]
+
+#: the episode step cap when neither the caller nor the env's ``TimeLimit`` (``spec.max_episode_steps``) gives one
+DEFAULT_MAX_EPISODE_STEPS = 100_000
+
+
+class NonFiniteEnvDataError(ValueError):
+    """The environment returned a NaN or infinite observation or reward."""
+
+
+class EndlessEpisodeError(ValueError, RuntimeError):
+    """An episode ran past the episode step cap without ending (a ``RuntimeError`` too, as it was before)."""
+
+
+def _bad_entries(batch: np.ndarray, row: int) -> str:
+    """``entries [i, j] = [nan, inf]`` for the non-finite entries of one row (at most 5 named)."""
+    values = np.asarray(batch[row]).reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(values))
+    shown = bad[:5]
+    more = f" and {bad.size - shown.size} more" if bad.size > shown.size else ""
+    return f"entries {shown.tolist()}{more} = {values[shown].tolist()}"
+
+
+def check_observations(
+    obs: np.ndarray | dict[str, np.ndarray], slots: Sequence[int] | None = None, note: str = ""
+) -> None:
+    """Refuse NaN or infinite observations (one ``np.isfinite`` per floating-point array on the happy path;
+    integer and boolean observations are skipped).
+
+    :param obs: a batch of observations, one row per VecEnv slot (a dict of batches for Dict spaces).
+    :param slots: the slot of each row (default ``0 .. n - 1``).
+    :param note: appended to the message (what the caller kept unchanged, e.g.).
+    :raises NonFiniteEnvDataError: naming the slot, the Dict key and the offending entries, and the fix.
+    """
+    items = obs.items() if isinstance(obs, dict) else ((None, obs),)
+    for key, value in items:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "fc" or bool(np.isfinite(arr).all()):
+            continue
+        batch = arr.reshape(arr.shape[0], -1) if arr.ndim > 1 else arr.reshape(-1, 1)
+        row = int(np.flatnonzero(~np.isfinite(batch).all(axis=1))[0])
+        slot = row if slots is None else int(slots[row])
+        where = "" if key is None else f"[{key!r}]"
+        raise NonFiniteEnvDataError(
+            f"the env returned a non-finite observation{where} in VecEnv slot {slot}: {_bad_entries(batch, row)}. "
+            "Fix the environment (a NaN usually comes from a simulation that blew up or a division by zero), or "
+            "end the episode there; to find the step, wrap the VecEnv in VecCheckNan(venv, raise_exception=True)"
+            + (f". {note}" if note else "")
+        )
+
+
+def check_rewards(rewards: np.ndarray, note: str = "") -> None:
+    """Refuse NaN or infinite rewards (one ``np.isfinite`` on the happy path).
+
+    :param rewards: the rewards of one VecEnv step ``(n_envs,)``.
+    :param note: appended to the message.
+    :raises NonFiniteEnvDataError: naming the slots and values, and the fix.
+    """
+    arr = np.asarray(rewards)
+    if bool(np.isfinite(arr).all()):
+        return
+    flat = arr.reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(flat))
+    raise NonFiniteEnvDataError(
+        f"the env returned NaN or infinite rewards in VecEnv slots {bad[:10].tolist()}: {flat[bad[:5]].tolist()}. Fix "
+        "the reward, or clip it (e.g. gymnasium.wrappers.TransformReward(env, lambda r: float(np.clip(r, lo, hi))))"
+        + (f". {note}" if note else "")
+    )
+
+
+def resolve_episode_step_cap(env: VecEnv | None, max_episode_steps: int | None) -> int:
+    """The most steps an episode may take before :class:`EndlessEpisodeError`.
+
+    :param env: the training VecEnv (its slots' ``spec.max_episode_steps``, the ``TimeLimit`` of ``gym.make``,
+        give the default).
+    :param max_episode_steps: the caller's cap (None: the largest ``TimeLimit`` of the env's slots when every slot
+        has one, else :data:`DEFAULT_MAX_EPISODE_STEPS`).
+    :return: the cap.
+    :raises ValueError: for a cap below 1.
+    """
+    if max_episode_steps is not None:
+        if int(max_episode_steps) < 1:
+            raise ValueError(f"max_episode_steps must be >= 1 (or None for the default), got {max_episode_steps}")
+        return int(max_episode_steps)
+    if env is None:
+        return DEFAULT_MAX_EPISODE_STEPS
+    try:
+        specs = env.get_attr("spec")
+    except AttributeError:  # envs without a spec (PettingZoo copies): no limit known
+        return DEFAULT_MAX_EPISODE_STEPS
+    limits = [getattr(spec, "max_episode_steps", None) for spec in specs]
+    known = [int(limit) for limit in limits if isinstance(limit, int) and limit >= 1]
+    if not known or len(known) < len(limits):
+        return DEFAULT_MAX_EPISODE_STEPS
+    return max(known)
+
+
+def endless_episode_error(slot: int, steps: int, cap: int, max_episode_steps: int | None) -> EndlessEpisodeError:
+    """The error for an episode that has run ``steps >= cap`` steps without ending.
+
+    :param slot: the VecEnv slot.
+    :param steps: the steps its episode has taken.
+    :param cap: the cap in force.
+    :param max_episode_steps: the caller's setting (None: the default, from the env's ``TimeLimit`` or
+        :data:`DEFAULT_MAX_EPISODE_STEPS`).
+    :return: the exception, to raise.
+    """
+    source = "" if max_episode_steps is not None else " (the default: the env's TimeLimit, else 100_000)"
+    return EndlessEpisodeError(
+        f"the episode in VecEnv slot {slot} has run {steps} steps without ending, the cap max_episode_steps={cap}"
+        f"{source}: the env never ends its episodes. Wrap it in a time limit (gym.make(..., max_episode_steps=N) "
+        "or gymnasium.wrappers.TimeLimit(env, N)), or pass max_episode_steps=... when its episodes are that long"
+    )
 
 
 @dataclass

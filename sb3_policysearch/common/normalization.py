@@ -1,7 +1,9 @@
 """Running observation normalisation in the style of ARS (Mania et al. 2018): ``(s - mean) / std``.
 
 Statistics are frozen while a generation is evaluated (so every candidate sees the same normalisation) and
-merged afterwards from the observations that the generation visited.
+merged afterwards from the observations that the generation visited. A generation that fails is dropped
+(:meth:`ObsNormalizer.discard`), and statistics that would become NaN or infinite are refused at
+:meth:`ObsNormalizer.commit`, so that one bad observation cannot poison every later ``predict``.
 """
 
 from __future__ import annotations
@@ -12,6 +14,12 @@ import numpy as np
 from gymnasium import spaces
 
 __all__ = ["ObsNormalizer"]
+
+_NON_FINITE = (
+    "the pending observations hold NaN or inf entries (or values whose squares overflow float64): they were "
+    "dropped and the statistics are unchanged. Check observations before accumulate(), as the algorithms do "
+    "(sb3_policysearch.common.episode_buffer.check_observations)"
+)
 
 
 class _Moments:
@@ -48,12 +56,21 @@ class _Moments:
             np.add(self._sumsq, np.square(batch, dtype=np.float64), out=self._sumsq, where=where)
             self._n += mask
 
+    def discard(self) -> None:
+        self._sum = self._sumsq = self._n = None
+
+    def pending_finite(self) -> bool:
+        return all(p is None or bool(np.isfinite(p).all()) for p in (self._sum, self._sumsq))
+
     def commit(self) -> None:
         if self._sum is None or self._sumsq is None or self._n is None:
             return
         n = float(self._n.sum())
         if n == 0:
             return
+        if not self.pending_finite():
+            self.discard()
+            raise ValueError(_NON_FINITE)
         b_mean = self._sum.sum(axis=0) / n
         b_var = np.maximum(self._sumsq.sum(axis=0) / n - b_mean**2, 0.0)
         total = self.count + n
@@ -137,10 +154,23 @@ class ObsNormalizer:
             self.moments[k].accumulate(obs if k is None else obs[k], mask)
 
     def commit(self) -> None:
-        """Merge the pending observations into the statistics."""
-        for m in {id(m): m for m in self.moments.values()}.values():
+        """Merge the pending observations into the statistics (``Chan et al.``'s parallel mean/variance merge).
+
+        :raises ValueError: when the pending observations are not finite (they are dropped first, for every key,
+            and the statistics stay as they were).
+        """
+        unique = list({id(m): m for m in self.moments.values()}.values())
+        if not all(m.pending_finite() for m in unique):
+            self.discard()
+            raise ValueError(_NON_FINITE)
+        for m in unique:
             m.commit()
         self._refresh()
+
+    def discard(self) -> None:
+        """Drop the pending observations (of a generation that failed): the statistics stay as they were."""
+        for m in self.moments.values():
+            m.discard()
 
     @property
     def count(self) -> float:

@@ -30,7 +30,14 @@ from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_policysearch.common.checkpoint import save_with_state
-from sb3_policysearch.common.episode_buffer import EpisodeRolloutBuffer, EpisodeSamples
+from sb3_policysearch.common.episode_buffer import (
+    EpisodeRolloutBuffer,
+    EpisodeSamples,
+    check_observations,
+    check_rewards,
+    endless_episode_error,
+    resolve_episode_step_cap,
+)
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
 
 __all__ = ["LikelihoodRatioAlgorithm", "PolicyGradientAlgorithm", "actor_parameters", "distribution_kl"]
@@ -132,6 +139,9 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
     :param seed: seed.
     :param device: torch device.
     :param _init_setup_model: build the model at construction.
+    :param max_episode_steps: with ``n_episodes``, the most steps one episode may take before training stops
+        with an :class:`~sb3_policysearch.common.episode_buffer.EndlessEpisodeError` (None: the env's
+        ``TimeLimit``, ``spec.max_episode_steps``, when every slot has one, else 100_000).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -165,14 +175,17 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        max_episode_steps: int | None = None,
     ):
+        if max_episode_steps is not None and int(max_episode_steps) < 1:
+            raise ValueError(f"max_episode_steps must be >= 1 (or None for the default), got {max_episode_steps}")
         if n_episodes is not None and int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
         if n_episodes is None and int(n_steps) < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         self.n_episodes = None if n_episodes is None else int(n_episodes)
-        #: with ``n_episodes``, the most VecEnv steps one rollout may take before it is an error
-        self.max_episode_steps = 1_000_000
+        #: with ``n_episodes``, the most steps one episode may take before it is an error (None: the default)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.use_critic = bool(use_critic)
         self._episode_timesteps: np.ndarray | None = None
         super().__init__(
@@ -275,8 +288,11 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
             n_wanted = int(self.n_episodes)  # type: ignore[arg-type]
             active = np.arange(n_envs) < n_wanted
             n_started = int(active.sum())
+            step_cap = resolve_episode_step_cap(env, self.max_episode_steps)
         else:
             active = np.ones(n_envs, dtype=bool)
+        unchanged = "Nothing was learned from this rollout: the policy is as it was before it"
+        check_observations(self._last_obs, note=unchanged)  # type: ignore[arg-type]
         if self.use_sde:
             self.policy.reset_noise(n_envs)
         callback.on_rollout_start()
@@ -297,6 +313,8 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
                 else:
                     clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
             new_obs, rewards, dones, infos = env.step(clipped_actions)
+            check_observations(new_obs, note=unchanged)
+            check_rewards(rewards, note=unchanged)
             all_active = not episodic or bool(active.all())
             self.num_timesteps += n_envs if all_active else int(active.sum())
             callback.update_locals(locals())
@@ -318,6 +336,12 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
                 for i in np.flatnonzero(truncated & active):
                     terminal = infos[i].get("terminal_observation")
                     if terminal is not None:
+                        batch = (
+                            {k: np.asarray(v)[None] for k, v in terminal.items()}
+                            if isinstance(terminal, dict)
+                            else np.asarray(terminal)[None]
+                        )
+                        check_observations(batch, slots=[int(i)], note=unchanged)
                         terminal_obs = self.policy.obs_to_tensor(terminal)[0]
                         with th.no_grad():
                             bootstrap[i] = float(self.policy.predict_values(terminal_obs)[0])
@@ -345,11 +369,12 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
             self._last_obs = new_obs
             self._last_episode_starts = dones
             n_steps += 1
-            if episodic and n_steps >= self.max_episode_steps:
-                raise RuntimeError(
-                    f"no rollout of complete episodes after {n_steps} steps: an episode never ended. Wrap the env "
-                    "in a gymnasium TimeLimit, or raise max_episode_steps"
-                )
+            if episodic and int(self._episode_timesteps.max()) >= step_cap:
+                endless = np.flatnonzero(active & (self._episode_timesteps >= step_cap))
+                if endless.size:
+                    slot = int(endless[0])
+                    steps = int(self._episode_timesteps[slot])
+                    raise endless_episode_error(slot, steps, step_cap, self.max_episode_steps)
         last_values = None
         if self.use_critic and not episodic:
             with th.no_grad():

@@ -24,7 +24,7 @@ from torch.func import functional_call, vmap
 
 from sb3_policysearch.policies.linear import LinearPolicy
 
-__all__ = ["ActorParameters", "ActorSpec", "BatchedActor", "actor_spec"]
+__all__ = ["ActorParameters", "ActorSpec", "BatchedActor", "NonFiniteActionError", "actor_spec"]
 
 Obs = np.ndarray | dict[str, np.ndarray]
 
@@ -34,6 +34,21 @@ _NUMPY_ACTIVATIONS: dict[type[nn.Module], Callable[[np.ndarray], np.ndarray]] = 
     nn.ReLU: lambda x: np.maximum(x, 0.0),
     nn.Sigmoid: lambda x: 1.0 / (1.0 + np.exp(-x)),
 }
+
+
+class NonFiniteActionError(ValueError):
+    """The batched actor computed NaN actions (Box: after clipping, which maps inf to the bounds but lets NaN
+    through; Discrete: NaN logits, whose argmax is meaningless).
+
+    :param slots: the slots whose actions are NaN.
+    """
+
+    def __init__(self, slots: list[int]):
+        self.slots = slots
+        super().__init__(
+            f"the actor produced NaN actions in VecEnv slots {slots[:10]}: their parameters or observations "
+            "overflow the policy"
+        )
 
 
 @dataclass
@@ -307,11 +322,20 @@ class BatchedActor:
 
         :param obs: one observation per slot.
         :return: actions ``(n_slots, *action_shape)`` (Box, clipped to the bounds) or ``(n_slots,)`` (Discrete).
+        :raises NonFiniteActionError: when some slot's action is NaN (one ``np.isnan`` over the batch per call), so
+            that no NaN reaches the env (``np.clip`` lets NaN through).
         """
         out = self.outputs(obs)
         if isinstance(self.action_space, spaces.Discrete):
+            self._check_nan(out)
             return out.argmax(axis=1)
         actions = out.reshape(self.n_slots, *(self.action_space.shape or ()))
         np.maximum(actions, self._low, out=actions)
         np.minimum(actions, self._high, out=actions)
+        self._check_nan(actions)
         return actions
+
+    def _check_nan(self, values: np.ndarray) -> None:
+        if bool(np.isnan(values).any()):
+            rows = np.isnan(values.reshape(values.shape[0], -1)).any(axis=1)
+            raise NonFiniteActionError(np.flatnonzero(rows).tolist())

@@ -8,6 +8,12 @@ The lecture's trajectory-based loop, as an SB3 algorithm:
    from one batched forward pass; the return of a candidate is its mean episode return;
 3. *update*: ``tell`` the returns to the optimizer, and write its mean into the policy (``predict`` acts with
    the mean).
+
+What reaches the env is checked on the way: candidates (finite and representable in the actor's float32) and
+actions (no NaN) with an error that names the optimizer and its state; what comes back (observations, rewards,
+episode lengths) with an error that names the slot and the fix. A generation that fails commits nothing: the
+policy, the search distribution and the observation statistics stay as they were. After each update the
+optimizer's ``stop()`` criteria are logged and acted on (``on_stop``).
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NoReturn, TypeVar
 
 import numpy as np
 import torch as th
@@ -38,18 +44,65 @@ from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
 from sb3_policysearch import search
 from sb3_policysearch.common.checkpoint import save_with_state
+from sb3_policysearch.common.episode_buffer import (
+    check_observations,
+    check_rewards,
+    endless_episode_error,
+    resolve_episode_step_cap,
+)
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.envs import ensure_registered
-from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor, NonFiniteActionError
 from sb3_policysearch.multiagent import ParameterSharingVecEnv
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
 
-__all__ = ["EpisodicAlgorithm"]
+__all__ = ["EpisodicAlgorithm", "SearchDivergedError"]
 
 SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicAlgorithm")
 
 _PASSIVE_WRAPPERS = (VecMonitor, VecCheckNan)
+_ON_STOP = ("warn", "restart", "stop")
+#: the largest magnitude a candidate entry may have: the batched actor holds candidates as float32
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: the numerical failures of an update that mean the search distribution diverged
+_DIVERGENCE_ERRORS = (OverflowError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError)
+_UNCHANGED = (
+    "Nothing of this generation was committed: the policy, the search distribution and the observation "
+    "statistics are as they were, so training can go on once the env is fixed (model.set_env(...))"
+)
+
+
+class SearchDivergedError(ValueError):
+    """The search distribution produced candidates or actions that cannot be played (NaN, inf, beyond float32),
+    or its update failed numerically."""
+
+
+def describe_search(optimizer: Any) -> str:
+    """One line on the state of a search optimizer, for error messages: its class, generation, step size, the
+    range of its per-coordinate standard deviations and whether its mean is finite.
+
+    :param optimizer: a ``SearchOptimizer`` or ``ContextualSearchOptimizer``.
+    :return: e.g. ``"CMAESOptimizer at generation 12, sigma 3.1e+154, std in [1e+150, 4e+154], finite mean"``.
+    """
+    parts = [f"{type(optimizer).__name__} at generation {getattr(optimizer, 'generation', '?')}"]
+    sigma = getattr(optimizer, "sigma", None)
+    if isinstance(sigma, (int, float, np.floating)):
+        parts.append(f"sigma {float(sigma):.3g}")
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        try:
+            std = np.asarray(optimizer.dist.std, dtype=np.float64).reshape(-1)
+            parts.append(f"std in [{np.min(std):.3g}, {np.max(std):.3g}]")
+        except (AttributeError, TypeError, ValueError):
+            pass
+        mean = getattr(optimizer, "mean", None)
+        if mean is None:
+            mean = getattr(optimizer, "gain", None)
+        if mean is not None:
+            finite = bool(np.all(np.isfinite(np.asarray(mean, dtype=np.float64))))
+            parts.append("finite mean" if finite else "NON-FINITE mean")
+    return ", ".join(parts)
 
 
 def check_action_space(action_space: spaces.Space) -> None:
@@ -127,6 +180,14 @@ class EpisodicAlgorithm(BaseAlgorithm):
     :param seed: seed of the optimizer, the episode seeds and the policy init.
     :param device: torch device of the policy (the CPU is right for small actors).
     :param _init_setup_model: build the model at construction.
+    :param max_episode_steps: the most steps an episode may take; an episode that runs longer stops training
+        with an :class:`~sb3_policysearch.common.episode_buffer.EndlessEpisodeError` naming the fix (None: the
+        env's ``TimeLimit``, ``spec.max_episode_steps``, when every slot has one, else 100_000).
+    :param on_stop: what to do when the optimizer's ``stop()`` names a termination criterion after a generation
+        (they are logged as ``train/stop`` either way): ``"warn"`` (default) warns once per criterion and goes
+        on; ``"restart"`` re-initialises the search distribution (CMA-ES: its IPOP restart, twice the
+        population; the others: the initial mean and ``sigma``; counted in ``train/search_restarts``);
+        ``"stop"`` ends ``learn`` after that generation.
     """
 
     optimizer_name: ClassVar[str] = ""
@@ -165,6 +226,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         seed: int | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
+        max_episode_steps: int | None = None,
+        on_stop: str = "warn",
     ):
         if isinstance(init_policy, BaseAlgorithm):
             init_policy = init_policy.policy
@@ -183,6 +246,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
             check_action_space(env.action_space)
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        if on_stop not in _ON_STOP:
+            raise ValueError(f"on_stop must be one of {', '.join(map(repr, _ON_STOP))}, got {on_stop!r}")
+        if max_episode_steps is not None and int(max_episode_steps) < 1:
+            raise ValueError(f"max_episode_steps must be >= 1 (or None for the default), got {max_episode_steps}")
         super().__init__(
             policy=policy,
             env=env,
@@ -212,6 +279,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.candidates_per_context = candidates_per_context
         if context is not None and not self.contextual_optimizer_name:
             raise ValueError(f"{type(self).__name__} has no contextual form: use REPS for context=...")
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.on_stop = on_stop
+        self.n_search_restarts = 0
+        self._stop_warned: set[str] = set()
+        self._stop_requested = False
+        #: the search's initial mean, where ``on_stop="restart"`` starts again (set by ``_setup_model``)
+        self._initial_search_mean: np.ndarray | None = None
         self.n_generations = 0
         self.obs_normalizer: ObsNormalizer | None = None
         self._episode_rng: np.random.Generator | None = None
@@ -263,26 +337,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._init_policy_state = None
         self.actor = ActorParameters(self.policy)
         seeds = np.random.SeedSequence(self.seed).spawn(2)
-        name, kwargs = self.optimizer_name, dict(self.search_kwargs)
-        if self.context is not None:
-            name = self.contextual_optimizer_name
-            accepted = inspect.signature(search.REGISTRY[name].__init__).parameters
-            kwargs = {k: v for k, v in kwargs.items() if k in accepted}
-            kwargs["context_dim"] = self._context_dim()
-            if self._context_free_mean():
-                kwargs["features"] = search.constant_context_features
-        elif "generation_offsets" in inspect.signature(search.REGISTRY[name].__init__).parameters:
-            # under common random numbers returns compare within a generation only
-            kwargs.setdefault("generation_offsets", self.common_random_numbers)
-        self.search = search.make(
-            name,
-            self.actor.dim,
-            mean=self.actor.get_vector(),
-            sigma=self.sigma,
-            seed=int(seeds[0].generate_state(1)[0]),
-            population_size=self.population_size or self._default_population(name),
-            **kwargs,
-        )
+        if self._initial_search_mean is None:  # (a loaded model keeps the one it was trained from)
+            self._initial_search_mean = self.actor.get_vector()
+        self.search = self._make_search(self.actor.get_vector(), int(seeds[0].generate_state(1)[0]), None)
         if self._search_state is not None:  # restored by load()
             self.search.load_state_dict(self._search_state)
             self._search_state = None
@@ -296,6 +353,35 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self._predict_actors = {}
         if self.env is not None:
             self._make_batched()
+
+    def _make_search(self, mean: np.ndarray, seed: int, population_size: int | None) -> Any:
+        """A fresh search optimizer of this algorithm (its contextual form with ``context``).
+
+        :param mean: its initial mean.
+        :param seed: its seed.
+        :param population_size: its population (None: ``self.population_size``, else the default).
+        :return: the optimizer.
+        """
+        name, kwargs = self.optimizer_name, dict(self.search_kwargs)
+        if self.context is not None:
+            name = self.contextual_optimizer_name
+            accepted = inspect.signature(search.REGISTRY[name].__init__).parameters
+            kwargs = {k: v for k, v in kwargs.items() if k in accepted}
+            kwargs["context_dim"] = self._context_dim()
+            if self._context_free_mean():
+                kwargs["features"] = search.constant_context_features
+        elif "generation_offsets" in inspect.signature(search.REGISTRY[name].__init__).parameters:
+            # under common random numbers returns compare within a generation only
+            kwargs.setdefault("generation_offsets", self.common_random_numbers)
+        return search.make(
+            name,
+            self.actor.dim,
+            mean=mean,
+            sigma=self.sigma,
+            seed=seed,
+            population_size=population_size or self.population_size or self._default_population(name),
+            **kwargs,
+        )
 
     # ------------------------------------------------------------------ contexts
     def contexts_of(self, observation: Any) -> np.ndarray:
@@ -390,7 +476,16 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self._make_batched()
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "search", "actor", "batched", "_init_policy_state", "_predict_actors"]
+        return [
+            *super()._excluded_save_params(),
+            "search",
+            "actor",
+            "batched",
+            "_init_policy_state",
+            "_predict_actors",
+            "_stop_warned",
+            "_stop_requested",
+        ]
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """Save as an SB3 zip, with the complete search state (distribution, step statistics, RNGs), and the
@@ -474,7 +569,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """Run generations (explore, evaluate, update) until ``total_timesteps`` transitions were played.
 
         A generation in progress is always completed. ``callback.on_step()`` is called once per VecEnv step;
-        returning ``False`` stops training at once (the unfinished generation is dropped).
+        returning ``False`` stops training at once (the unfinished generation is dropped). With
+        ``on_stop="stop"``, training ends after the generation at which the optimizer's ``stop()`` fired.
 
         :param total_timesteps: environment transitions to train for.
         :param callback: SB3 callback(s).
@@ -491,42 +587,145 @@ class EpisodicAlgorithm(BaseAlgorithm):
         assert self.env is not None
         if self.batched is None or self.batched.n_slots != self.env.num_envs:
             self._make_batched()
+        self._stop_requested = False
         while self.num_timesteps < total_timesteps:
             if not self._train_generation(cb):
                 break
-            if log_interval is not None and self.n_generations % log_interval == 0:
+            if self._stop_requested or (log_interval is not None and self.n_generations % log_interval == 0):
                 self._dump_logs()
+            if self._stop_requested:
+                break
         cb.on_training_end()
         return self
 
     def _train_generation(self, callback: BaseCallback) -> bool:
-        """One explore -> evaluate -> update step. Returns False when a callback stopped training."""
+        """One explore -> evaluate -> update step. Returns False when a callback stopped training.
+
+        A generation that raises commits nothing: the observations it visited are dropped from the normaliser's
+        pending statistics, and the policy keeps its parameters (the search distribution is only changed by a
+        ``tell`` that returned).
+        """
         contextual = self.context is not None
         n = self.search.population_size
         thetas = np.zeros((n, self.actor.dim)) if contextual else self.search.ask()
+        if not contextual:
+            self._check_candidates(thetas, np.arange(n))
         contexts: np.ndarray | None = None
         callback.on_rollout_start()
-        result = self._evaluate_population(thetas, callback, draw_for_context=contextual)
-        if result is None:
-            return False
-        returns, contexts, step_rewards = result
-        callback.on_rollout_end()
-        if step_rewards is not None:
-            if contexts is not None:
-                raise ValueError("per-step rewards are for non-contextual optimizers; this search is contextual")
-            stats = self.search.tell(thetas, returns, step_rewards=step_rewards)
-        else:
-            stats = self.search.tell(thetas, returns, contexts)
-        # the policy holds the mean (at the generation's average context, when contextual)
-        self.actor.set_vector(
-            self.search.mean_for(contexts.mean(axis=0, keepdims=True))[0] if contexts is not None else self.search.mean
-        )
+        try:
+            result = self._evaluate_population(thetas, callback, draw_for_context=contextual)
+            if result is None:
+                return False
+            returns, contexts, step_rewards = result
+            callback.on_rollout_end()
+            try:
+                if step_rewards is not None:
+                    if contexts is not None:
+                        raise ValueError(
+                            "per-step rewards are for non-contextual optimizers; this search is contextual"
+                        )
+                    stats = self.search.tell(thetas, returns, step_rewards=step_rewards)
+                else:
+                    stats = self.search.tell(thetas, returns, contexts)
+            except _DIVERGENCE_ERRORS as exc:
+                raise SearchDivergedError(
+                    f"the update of {describe_search(self.search)} failed numerically ({type(exc).__name__}: {exc}):"
+                    " the search distribution diverged. Pass on_stop='restart' (or 'stop') to act on the "
+                    "optimizer's stop() criteria, or a smaller sigma"
+                ) from exc
+            self._act_on_stop()
+            # the policy holds the mean (at the generation's average context, when contextual)
+            mean = (
+                self.search.mean_for(contexts.mean(axis=0, keepdims=True))[0]
+                if contexts is not None
+                else self.search.mean
+            )
+            if not bool(np.all(np.abs(mean) <= _FLOAT32_MAX)):
+                raise SearchDivergedError(
+                    f"the search mean is not finite after the update: {describe_search(self.search)}. The policy "
+                    "keeps its last finite parameters; pass on_stop='restart' to re-initialise the search when its "
+                    "stop() criteria fire, or a smaller sigma"
+                )
+        except Exception:
+            if self.obs_normalizer is not None:
+                self.obs_normalizer.discard()
+            raise
+        self.actor.set_vector(mean)
         if self.obs_normalizer is not None:
             self.obs_normalizer.commit()
         self.n_generations += 1
         for key, value in stats.items():
             self.logger.record(f"train/{key}", value)
         return True
+
+    def _act_on_stop(self) -> None:
+        """Log the optimizer's ``stop()`` criteria (``train/stop``, ``train/n_stop``) and act as ``on_stop`` says:
+        warn once per criterion, and restart the search or request the end of ``learn``."""
+        stop = getattr(self.search, "stop", None)
+        reasons = [str(r) for r in stop()] if callable(stop) else []
+        self.logger.record("train/stop", ", ".join(reasons) if reasons else "none", exclude="tensorboard")
+        self.logger.record("train/n_stop", len(reasons))
+        if reasons:
+            self._warn_stop(reasons)
+            if self.on_stop == "stop":
+                self._stop_requested = True
+            elif self.on_stop == "restart":
+                self._restart_search()
+        if self.on_stop == "restart":
+            self.logger.record("train/search_restarts", self.n_search_restarts)
+
+    def _warn_stop(self, reasons: list[str]) -> None:
+        """Warn once per criterion (over the model's life) that ``stop()`` named it.
+
+        :param reasons: the criteria met.
+        """
+        new = [r for r in reasons if r not in self._stop_warned]
+        if new:
+            self._stop_warned.update(new)
+            action = {
+                "warn": "training goes on (on_stop='warn'; pass on_stop='restart' or 'stop' to act on it)",
+                "restart": "the search distribution is re-initialised (on_stop='restart')",
+                "stop": "learn() ends after this generation (on_stop='stop')",
+            }[self.on_stop]
+            warnings.warn(
+                f"{type(self).__name__}: the optimizer's termination criteria {new} are met at generation "
+                f"{self.n_generations + 1} ({describe_search(self.search)}): {action}",
+                stacklevel=5,
+            )
+
+    def _restart_search(self) -> None:
+        """Re-initialise the search distribution: the optimizer's own ``restart()`` when it has one (CMA-ES's
+        IPOP restart: initial mean and step size, twice the population), else a fresh optimizer at the initial
+        mean and ``sigma``, seeded from the old one's RNG."""
+        own = getattr(self.search, "restart", None) or getattr(self.search, "_restart", None)
+        if callable(own):
+            own()
+        else:
+            assert self._initial_search_mean is not None
+            seed = int(self.search.rng.integers(0, 2**31 - 1))
+            self.search = self._make_search(self._initial_search_mean, seed, int(self.search.population_size))
+        self.population_size = self.search.population_size
+        self.n_search_restarts += 1
+
+    def _check_candidates(self, thetas: np.ndarray, candidates: np.ndarray) -> None:
+        """Refuse candidates the actor cannot play: NaN, inf or beyond float32 (what the batched actor holds).
+
+        :param thetas: candidate vectors ``(k, dim)``.
+        :param candidates: their indices in the generation ``(k,)``.
+        :raises SearchDivergedError: naming the candidates and the optimizer's state.
+        """
+        ok = np.abs(thetas) <= _FLOAT32_MAX  # False for NaN too
+        if bool(ok.all()):
+            return
+        bad = np.flatnonzero(~ok.all(axis=1))
+        n_nan, n_inf = int(np.isnan(thetas).sum()), int(np.isinf(thetas).sum())
+        n_big = int((~ok).sum()) - n_nan - n_inf
+        raise SearchDivergedError(
+            f"the optimizer proposed candidates {candidates[bad][:10].tolist()} that the actor cannot play ({n_nan} "
+            f"NaN, {n_inf} inf and {n_big} finite entries beyond float32), before any reached the env: "
+            f"{describe_search(self.search)}. Pass on_stop='restart' to re-initialise the search when its stop() "
+            "criteria fire, or a smaller sigma"
+        )
 
     def _reset_slot(self, slot: int, seed: int) -> Any:
         assert self.env is not None
@@ -581,6 +780,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
 
         def start(slot: int, job: int) -> None:
             first = self._reset_slot(slot, int(job_seeds[job]))
+            check_observations(
+                {k: np.asarray(v)[None] for k, v in first.items()}
+                if isinstance(first, dict)
+                else np.asarray(first)[None],
+                slots=[slot],
+                note=_UNCHANGED,
+            )
             if isinstance(obs, dict):
                 for k in obs:
                     obs[k][slot] = first[k]
@@ -591,11 +797,14 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 single = {k: np.asarray(v)[None] for k, v in first.items()} if isinstance(first, dict) else first[None]
                 contexts[cand] = self.contexts_of(single)[0]
                 thetas[cand] = self.search.ask(contexts=contexts[cand : cand + 1])[0]
+                self._check_candidates(thetas[cand : cand + 1], np.array([cand]))
                 drawn[cand] = True
             batched.set_slot(slot, thetas[cand])
             slot_job[slot] = job
             ep_start[slot] = n_steps
 
+        step_cap = resolve_episode_step_cap(env, self.max_episode_steps)
+        oldest_start = 0  # the earliest start of a running episode
         next_job = 0
         for slot in range(min(n_slots, n_jobs)):
             start(slot, next_job)
@@ -606,14 +815,24 @@ class EpisodicAlgorithm(BaseAlgorithm):
         assert episodes is not None
         normalizer = self.obs_normalizer
         while n_finished < n_jobs:
-            if normalizer is None:
-                actions = batched.act(obs)
-            else:
-                actions = batched.act(normalizer.normalize(obs))
-                normalizer.accumulate(obs, None if n_active == n_slots else slot_job >= 0)
+            try:
+                if normalizer is None:
+                    actions = batched.act(obs)
+                else:
+                    actions = batched.act(normalizer.normalize(obs))
+                    normalizer.accumulate(obs, None if n_active == n_slots else slot_job >= 0)
+            except NonFiniteActionError as exc:
+                self._raise_non_finite_actions(exc, slot_job, job_cand, thetas)
             obs, rewards, dones, infos = env.step(actions)
+            check_observations(obs, note=_UNCHANGED)
+            check_rewards(rewards, note=_UNCHANGED)
             self.num_timesteps += n_active
             n_steps += 1
+            if n_steps - oldest_start >= step_cap:
+                endless = np.flatnonzero((slot_job >= 0) & ~dones & (n_steps - ep_start >= step_cap))
+                if endless.size:
+                    slot = int(endless[0])
+                    raise endless_episode_error(slot, n_steps - int(ep_start[slot]), step_cap, self.max_episode_steps)
             ep_return += rewards  # idle slots accumulate too: their entries are reset before they are read
             if record:
                 t = n_steps - 1 - ep_start
@@ -643,6 +862,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 else:
                     slot_job[slot] = -1
                     n_active -= 1
+            oldest_start = int(ep_start[slot_job >= 0].min()) if n_active else n_steps
         self._last_obs = obs
         step_rewards = None
         if record:
@@ -651,6 +871,28 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 padded[job, : len(r)] = r
             step_rewards = padded.reshape(self.n_episodes, n_cand, -1).mean(axis=0)
         return job_returns.reshape(self.n_episodes, n_cand).mean(axis=0), contexts, step_rewards
+
+    def _raise_non_finite_actions(
+        self, exc: NonFiniteActionError, slot_job: np.ndarray, job_cand: np.ndarray, thetas: np.ndarray
+    ) -> NoReturn:
+        """Re-raise NaN actions with the candidates that produced them and the optimizer's state.
+
+        :param exc: the batched actor's error (its ``slots``).
+        :param slot_job: the job of each slot (-1: idle).
+        :param job_cand: the candidate of each job.
+        :param thetas: the generation's candidates.
+        :raises SearchDivergedError: always.
+        """
+        playing = [s for s in exc.slots if slot_job[s] >= 0]
+        slots = playing or exc.slots
+        cands = [int(job_cand[slot_job[s]]) for s in slots if slot_job[s] >= 0]
+        largest = float(np.max(np.abs(thetas[cands]))) if cands else float("nan")
+        raise SearchDivergedError(
+            f"the actor produced NaN actions in VecEnv slots {slots[:10]} (candidates {cands[:10]}, largest "
+            f"|parameter| {largest:.3g}) from finite observations; nothing was sent to the env. The search: "
+            f"{describe_search(self.search)}. Its candidates overflow the policy: pass on_stop='restart' to "
+            "re-initialise the search when its stop() criteria fire, a smaller sigma, or normalize_obs=True"
+        ) from exc
 
     def _dump_logs(self) -> None:
         elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)

@@ -10,6 +10,10 @@ sharing) and any SB3 algorithm trains it. Unlike SuperSuit's wrapper:
   observation, zero reward, ``infos[i]["active"] = False``, its actions ignored) until the copy resets; the
   padding segment ends with ``done`` (truncated) at that reset, so no reward of a live episode is ever credited
   to padding steps.
+
+What a copy returns is checked against what it declared: an agent outside ``possible_agents`` (which would get
+no slot, and keep its copy from ever resetting) and an observation of the wrong shape raise a ``ValueError``
+naming the agent, the copy and the expected and actual shapes.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ class ParameterSharingVecEnv(VecEnv):
         if not isinstance(obs_space, spaces.Box):
             raise ValueError(f"unsupported observation space {obs_space}: parameter sharing supports Box observations")
         self.n_agents = len(self.agents)
+        self._agent_set = frozenset(self.agents)
         super().__init__(n_envs * self.n_agents, obs_space, act_space)
         self._obs = np.zeros((self.num_envs, *obs_space.shape), dtype=obs_space.dtype)
         self._active = np.zeros(self.num_envs, dtype=bool)
@@ -65,12 +70,53 @@ class ParameterSharingVecEnv(VecEnv):
     def _slot(self, copy: int, agent_index: int) -> int:
         return copy * self.n_agents + agent_index
 
+    def _check_agents(self, copy: int, agents: Any, what: str) -> None:
+        """Refuse agents that ``possible_agents`` does not list (they have no slot).
+
+        :param copy: the copy.
+        :param agents: the agent names the copy returned (keys of a dict, or ``env.agents``).
+        :param what: where they came from, for the message.
+        :raises ValueError: naming the unknown agents.
+        """
+        unknown = [a for a in agents if a not in self._agent_set]
+        if unknown:
+            raise ValueError(
+                f"copy {copy} returned {what} for the agents {unknown}, which are not in its possible_agents "
+                f"{self.agents}: every agent needs a slot, fixed at construction. List every agent that can ever "
+                "appear in possible_agents"
+            )
+
+    def _set_obs(self, copy: int, slot: int, agent: str, value: Any) -> None:
+        """Store one agent's observation, checking its shape.
+
+        :param copy: the copy.
+        :param slot: the agent's slot.
+        :param agent: the agent.
+        :param value: its observation.
+        :raises ValueError: when the shape is not the observation space's.
+        """
+        arr = np.asarray(value)
+        expected = self._obs.shape[1:]
+        # only unit axes may differ (a scalar for shape (1,)): anything else would be broadcast into garbage
+        if arr.shape != expected and tuple(d for d in arr.shape if d != 1) != tuple(d for d in expected if d != 1):
+            raise ValueError(
+                f"copy {copy} returned an observation of shape {arr.shape} for agent {agent!r}, but its "
+                f"observation_space is {self.observation_space} (shape {expected}): fix the env, or "
+                "declare the space its observations have"
+            )
+        self._obs[slot] = arr.reshape(expected)
+
     def _reset_copy(self, copy: int, seed: int | None, options: dict | None) -> None:
         obs, infos = self.envs[copy].reset(seed=seed, options=options)
+        if not obs.keys() <= self._agent_set:
+            self._check_agents(copy, obs, "observations at reset")
         for k, agent in enumerate(self.agents):
             slot = self._slot(copy, k)
             self._active[slot] = agent in obs
-            self._obs[slot] = obs[agent] if agent in obs else 0
+            if agent in obs:
+                self._set_obs(copy, slot, agent, obs[agent])
+            else:
+                self._obs[slot] = 0
             self.reset_infos[slot] = dict(infos.get(agent, {}))
 
     # ------------------------------------------------------------------ VecEnv API
@@ -120,6 +166,10 @@ class ParameterSharingVecEnv(VecEnv):
                 if self._active[self._slot(copy, k)]
             }
             obs, rew, term, trunc, info = env.step(live)
+            if not obs.keys() <= self._agent_set:
+                self._check_agents(copy, obs, "observations")
+            if not set(env.agents) <= self._agent_set:
+                self._check_agents(copy, env.agents, "env.agents")
             for k, agent in enumerate(self.agents):
                 slot = self._slot(copy, k)
                 if agent not in live:  # padding: the agent was done earlier
@@ -131,7 +181,7 @@ class ParameterSharingVecEnv(VecEnv):
                 infos[slot]["active"] = True
                 ended_t, ended_tr = bool(term.get(agent, False)), bool(trunc.get(agent, False))
                 if agent in obs:
-                    self._obs[slot] = obs[agent]
+                    self._set_obs(copy, slot, agent, obs[agent])
                 elif not (ended_t or ended_tr):
                     raise ValueError(f"the env returned no observation for the live agent {agent!r}")
                 if ended_t or ended_tr:
@@ -155,7 +205,7 @@ class ParameterSharingVecEnv(VecEnv):
                     dones[slot] = True
                     infos[slot].update({"TimeLimit.truncated": True, "terminal_observation": self._obs[slot].copy()})
                     self._active[slot] = True
-                    self._obs[slot] = obs[agent]
+                    self._set_obs(copy, slot, agent, obs[agent])
         return self._obs.copy(), rewards, dones, infos
 
     def close(self) -> None:
