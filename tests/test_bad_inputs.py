@@ -208,9 +208,9 @@ def test_action_based_endless_episode_raises_at_the_same_cap(algo):
     model = algo("MlpPolicy", DummyVecEnv([EndlessPoint]), n_episodes=1, seed=0, policy_kwargs={"net_arch": [4]})
     with pytest.raises(EndlessEpisodeError, match=r"run 30 steps without ending.*max_episode_steps=30"):
         model.learn(500, callback=StepGuard(2_000))
-    model.max_episode_steps = 7
+    capped = algo("MlpPolicy", DummyVecEnv([EndlessPoint]), n_episodes=1, seed=0, max_episode_steps=7)
     with pytest.raises(EndlessEpisodeError, match="run 7 steps"):
-        model.learn(500, callback=StepGuard(2_000))
+        capped.learn(500, callback=StepGuard(2_000))
 
 
 def test_episode_step_cap_default():

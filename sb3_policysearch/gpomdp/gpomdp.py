@@ -30,6 +30,9 @@ class GPOMDP(LikelihoodRatioAlgorithm):
     :param env: env, VecEnv or env id.
     :param learning_rate: learning rate of the policy's optimizer.
     :param n_episodes: complete episodes per update (None: ``n_steps`` per slot, only with ``baseline="value"``).
+    :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
+        slot has one, else 100_000); a longer one raises :class:`~sb3_policysearch.common.episode_buffer.
+        EndlessEpisodeError`.
     :param n_steps: steps per slot per rollout when ``n_episodes`` is None.
     :param gamma: discount.
     :param baseline: ``"none"``, ``"optimal"`` (time-dependent, per parameter) or ``"value"``.
@@ -51,6 +54,7 @@ class GPOMDP(LikelihoodRatioAlgorithm):
         env: GymEnv | str,
         learning_rate: float | Schedule = 3e-3,
         n_episodes: int | None = 10,
+        max_episode_steps: int | None = None,
         n_steps: int = 2048,
         gamma: float = 0.99,
         baseline: str = "optimal",
@@ -77,6 +81,7 @@ class GPOMDP(LikelihoodRatioAlgorithm):
             learning_rate=learning_rate,
             n_steps=n_steps,
             n_episodes=n_episodes,
+            max_episode_steps=max_episode_steps,
             gamma=gamma,
             gae_lambda=1.0,
             use_critic=baseline == "value",

@@ -45,6 +45,9 @@ class NAC(PolicyGradientAlgorithm):
     :param estimator: ``"fisher"`` or ``"enac"``.
     :param n_steps: steps per env slot per rollout (``"fisher"``).
     :param n_episodes: complete episodes per rollout (required by ``"enac"``).
+    :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
+        slot has one, else 100_000); a longer one raises :class:`~sb3_policysearch.common.episode_buffer.
+        EndlessEpisodeError`.
     :param gamma: discount.
     :param gae_lambda: GAE's ``lambda``.
     :param cg_max_steps: conjugate-gradient iterations.
@@ -74,6 +77,7 @@ class NAC(PolicyGradientAlgorithm):
         estimator: str = "fisher",
         n_steps: int = 2048,
         n_episodes: int | None = None,
+        max_episode_steps: int | None = None,
         gamma: float = 0.99,
         gae_lambda: float = 0.95,
         cg_max_steps: int = 15,
@@ -111,6 +115,7 @@ class NAC(PolicyGradientAlgorithm):
             learning_rate=learning_rate,
             n_steps=n_steps,
             n_episodes=n_episodes,
+            max_episode_steps=max_episode_steps,
             gamma=gamma,
             gae_lambda=gae_lambda,
             use_critic=estimator == "fisher",

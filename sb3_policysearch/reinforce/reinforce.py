@@ -27,6 +27,9 @@ class REINFORCE(LikelihoodRatioAlgorithm):
     :param env: env, VecEnv or env id.
     :param learning_rate: learning rate of the policy's optimizer.
     :param n_episodes: complete episodes per update.
+    :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
+        slot has one, else 100_000); a longer one raises :class:`~sb3_policysearch.common.episode_buffer.
+        EndlessEpisodeError`.
     :param gamma: discount.
     :param baseline: ``"none"``, ``"mean"`` (average return), ``"optimal"`` (per-parameter minimum-variance
         baseline, Peters & Schaal 2008) or ``"value"`` (a learned ``V(s_0)``).
@@ -48,6 +51,7 @@ class REINFORCE(LikelihoodRatioAlgorithm):
         env: GymEnv | str,
         learning_rate: float | Schedule = 3e-3,
         n_episodes: int = 10,
+        max_episode_steps: int | None = None,
         gamma: float = 0.99,
         baseline: str = "optimal",
         n_critic_epochs: int = 5,
@@ -70,6 +74,7 @@ class REINFORCE(LikelihoodRatioAlgorithm):
             env,
             learning_rate=learning_rate,
             n_episodes=n_episodes,
+            max_episode_steps=max_episode_steps,
             gamma=gamma,
             gae_lambda=1.0,
             use_critic=baseline == "value",

@@ -51,6 +51,9 @@ class TRPO(PolicyGradientAlgorithm):
     :param target_kl: the trust region ``delta`` (mean KL per state).
     :param sub_sampling_factor: Fisher-vector products on every ``k``-th sample only (cheaper).
     :param n_episodes: collect complete episodes instead of ``n_steps`` per slot.
+    :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
+        slot has one, else 100_000); a longer one raises :class:`~sb3_policysearch.common.episode_buffer.
+        EndlessEpisodeError`.
     :param max_grad_norm: clip the critic's gradient norm (None: no clipping).
     :param use_sde: generalized state-dependent exploration.
     :param sde_sample_freq: gSDE resampling frequency.
@@ -81,6 +84,7 @@ class TRPO(PolicyGradientAlgorithm):
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
         n_episodes: int | None = None,
+        max_episode_steps: int | None = None,
         max_grad_norm: float | None = None,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -110,6 +114,7 @@ class TRPO(PolicyGradientAlgorithm):
             learning_rate=learning_rate,
             n_steps=n_steps,
             n_episodes=n_episodes,
+            max_episode_steps=max_episode_steps,
             gamma=gamma,
             gae_lambda=gae_lambda,
             use_critic=True,
