@@ -23,7 +23,8 @@ class CEM(EpisodicAlgorithm):
     :param sigma: initial search standard deviation.
     :param population_size: candidates per generation.
     :param elite_fraction: fraction of candidates the Gaussian is refitted to.
-    :param diagonal: diagonal instead of full covariance.
+    :param diagonal: diagonal instead of full covariance (None: diagonal above
+        :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` parameters, e.g. a 64x64 ``MlpPolicy``).
     :param smoothing: weight kept on the previous distribution.
     :param extra_noise: decaying extra variance, in units of ``sigma^2``.
     :param noise_decay: per-generation decay of the extra noise.
@@ -39,7 +40,7 @@ class CEM(EpisodicAlgorithm):
         sigma: float = 0.5,
         population_size: int | None = None,
         elite_fraction: float = 0.25,
-        diagonal: bool = False,
+        diagonal: bool | None = None,
         smoothing: float = 0.0,
         extra_noise: float = 0.3,
         noise_decay: float = 0.98,

@@ -27,6 +27,10 @@ class MORE(EpisodicAlgorithm):
     :param max_entropy_loss: largest entropy-loss bound (None: the KL bound alone).
     :param adapt_entropy: adapt the entropy-loss bound to the model's out-of-sample fit.
     :param pool_size: samples the quadratic model is fitted to.
+    :param diagonal: diagonal search distribution (None: above
+        :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` parameters).
+    :param model: ``"full"`` or ``"diagonal"`` quadratic model (None: full up to
+        :data:`~sb3_policysearch.search.surrogate.FULL_MODEL_MAX_DIM` parameters, diagonal above).
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
@@ -44,6 +48,8 @@ class MORE(EpisodicAlgorithm):
         max_entropy_loss: float | None = None,
         adapt_entropy: bool = True,
         pool_size: int | None = None,
+        diagonal: bool | None = None,
+        model: str | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
@@ -61,6 +67,8 @@ class MORE(EpisodicAlgorithm):
                 max_entropy_loss=max_entropy_loss,
                 adapt_entropy=adapt_entropy,
                 pool_size=pool_size,
+                diagonal=diagonal,
+                model=model,
             ),
             device=device,
             _init_setup_model=_init_setup_model,

@@ -25,6 +25,8 @@ class PI2CMA(EpisodicAlgorithm):
     :param h: eliteness of the cost weighting.
     :param cov_learning_rate: low-pass filter of the covariance update.
     :param min_std: lower bound on the standard deviation along every eigenvector.
+    :param diagonal: diagonal covariance (None: above :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM`
+        parameters).
     :param per_time_step: weight the candidates per time step by their cost-to-go (PI2's per-step form, from each
         episode's reward sequence); ``False``: by the episode's total cost only.
     :param init_policy: an SB3 policy or algorithm to start from.
@@ -44,6 +46,7 @@ class PI2CMA(EpisodicAlgorithm):
         h: float = 10.0,
         cov_learning_rate: float = 0.2,
         min_std: float = 0.0,
+        diagonal: bool | None = None,
         per_time_step: bool = True,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
@@ -57,7 +60,7 @@ class PI2CMA(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(h=h, cov_learning_rate=cov_learning_rate, min_std=min_std),
+            search_kwargs=dict(h=h, cov_learning_rate=cov_learning_rate, min_std=min_std, diagonal=diagonal),
             device=device,
             _init_setup_model=_init_setup_model,
             **kwargs,

@@ -25,7 +25,8 @@ class REPS(EpisodicAlgorithm):
     :param epsilon: KL bound per update.
     :param entropy_loss: bound on the entropy loss per update (None: none).
     :param n_reuse: earlier generations whose samples are reused with importance weights.
-    :param diagonal: diagonal instead of full covariance.
+    :param diagonal: diagonal instead of full covariance (None: diagonal above
+        :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` parameters, e.g. a 64x64 ``MlpPolicy``).
     :param kwargs: ``context="desired_goal"`` (or a function of the observations) makes it contextual REPS
         (:class:`~sb3_policysearch.search.ContextualREPSOptimizer`; ``n_reuse`` and ``diagonal`` do not apply);
         further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
@@ -43,7 +44,7 @@ class REPS(EpisodicAlgorithm):
         epsilon: float = 0.5,
         entropy_loss: float | None = 0.1,
         n_reuse: int = 2,
-        diagonal: bool = False,
+        diagonal: bool | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,

@@ -14,9 +14,17 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
-from sb3_policysearch.search.utils import check_returns, check_thetas
+from sb3_policysearch.search.linalg import bound_std
+from sb3_policysearch.search.utils import check_returns, check_thetas, returns_are_flat
 
-__all__ = ["FULL_COVARIANCE_MAX_DIM", "SearchOptimizer", "default_population_size", "resolve_diagonal"]
+__all__ = [
+    "FULL_COVARIANCE_MAX_DIM",
+    "SearchOptimizer",
+    "StepSizeControl",
+    "default_population_size",
+    "resolve_diagonal",
+    "stop_criteria",
+]
 
 #: above this dimension the optimizers keep a diagonal (separable) covariance unless told otherwise: a full one
 #: costs O(d^2) memory and O(d^3) per generation, and needs about d samples per generation to be estimated
@@ -53,20 +61,94 @@ def resolve_diagonal(dim: int, requested: bool | None, owner: str) -> bool:
     return True
 
 
-class SearchOptimizer(ABC):
+def stop_criteria(
+    mean: np.ndarray,
+    factor: np.ndarray,
+    initial_std: float,
+    flat_generations: int,
+    control: StepSizeControl,
+) -> list[str]:
+    """The generic termination criteria of a Gaussian search distribution (pycma's names).
+
+    * ``"nonfinite"``: the mean or the covariance factor holds NaN or inf;
+    * ``"tolx"``: the largest marginal standard deviation is below ``control.tol_x``;
+    * ``"tolupsigma"``: the largest marginal standard deviation grew more than ``control.tol_up_sigma`` times its
+      start (pycma's ``tolupsigma``: creeping, the distribution widens with no progress);
+    * ``"flatfitness"``: the last ``control.tol_flat_fitness`` generations each had all returns equal.
+
+    :param mean: the mean (or the contextual gain ``M``).
+    :param factor: lower Cholesky factor ``(d, d)`` or standard deviations ``(d,)``.
+    :param initial_std: the standard deviation at the start.
+    :param flat_generations: consecutive flat generations up to now.
+    :param control: the tolerances.
+    :return: the names of the criteria met (empty while the search can go on).
+    """
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(factor))):
+        return ["nonfinite"]
+    reasons = []
+    marginal = np.abs(factor) if factor.ndim == 1 else np.sqrt(np.sum(factor**2, axis=1))
+    if float(np.max(marginal)) < control.tol_x:
+        reasons.append("tolx")
+    if float(np.max(marginal)) > control.tol_up_sigma * initial_std:  # (marginals: O(d^2), no decomposition)
+        reasons.append("tolupsigma")
+    if flat_generations >= control.tol_flat_fitness:
+        reasons.append("flatfitness")
+    return reasons
+
+
+class StepSizeControl:
+    """Tolerances of :meth:`SearchOptimizer.stop` and the step-size safety bounds every optimizer of this package
+    keeps (class attributes; set them on an instance to change them for one optimizer).
+
+    **Stop criteria** (reported by ``stop()``, acted on by the caller: the SB3 engine warns or restarts):
+
+    :ivar tol_x: ``"tolx"`` when the largest marginal standard deviation is below it (pycma's default, ``1e-11``).
+    :ivar tol_up_sigma: ``"tolupsigma"`` when the largest marginal standard deviation exceeds this factor times its
+        start (``1e4``; pycma's ``tolupsigma`` check with ``sigma0`` as the reference).
+    :ivar tol_flat_fitness: ``"flatfitness"`` after this many consecutive generations whose returns were all equal
+        (``10``; pycma's ``tolflatfitness`` counts generations whose best and 75th-percentile values tie).
+
+    **Safety bounds** (enforced after every update, whatever the returns said): the standard deviation along every
+    principal axis stays in ``[min_std_ratio, max_std_ratio] * sigma0`` and the covariance's condition number at most
+    ``max_condition``; axes outside are clamped, the axes themselves are kept.
+
+    :ivar min_std_ratio: lower bound relative to the initial standard deviation (``1e-12``).
+    :ivar max_std_ratio: upper bound relative to the initial standard deviation (``1e6``, far above ``tolupsigma``).
+    :ivar max_condition: largest condition number of the covariance (``1e14``, pycma's ``tolconditioncov``).
+    """
+
+    tol_x: float = 1e-11
+    tol_up_sigma: float = 1e4
+    tol_flat_fitness: int = 10
+    min_std_ratio: float = 1e-12
+    max_std_ratio: float = 1e6
+    max_condition: float = 1e14
+
+
+class SearchOptimizer(ABC, StepSizeControl):
     """Base class: a Gaussian search distribution with ask/tell updates.
+
+    **Returns that say nothing.** A generation whose returns are all equal
+    (:func:`~sb3_policysearch.search.utils.returns_are_flat`) ranks no candidate above another: :meth:`tell` then
+    keeps the distribution (and every other state) unchanged, counts the generation in ``flat_generations`` and
+    reports ``flat=1`` (``skip_flat_generations``; a subclass may set it False and handle such generations
+    itself). After each update the step size is kept inside the bounds of :class:`StepSizeControl`, and
+    :meth:`stop` names the termination criteria met.
 
     :param dim: dimension of the search space.
     :param mean: initial mean (default zeros).
     :param sigma: initial standard deviation (isotropic).
     :param seed: seed of the optimizer's random generator.
     :param population_size: candidates per ``ask()`` (default: algorithm specific).
-    :param diagonal: keep a diagonal covariance instead of a full one.
+    :param diagonal: keep a diagonal covariance instead of a full one; None (default): diagonal above
+        :data:`FULL_COVARIANCE_MAX_DIM` dimensions (:func:`resolve_diagonal`). The resolved value is saved.
     """
 
     name: ClassVar[str] = ""
     #: attributes (hyperparameters and scalar state) that :meth:`state_dict` saves besides the distribution
     state_attributes: ClassVar[tuple[str, ...]] = ()
+    #: keep the distribution when a generation's returns are all equal (see the class docstring)
+    skip_flat_generations: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -76,7 +158,7 @@ class SearchOptimizer(ABC):
         sigma: float = 1.0,
         seed: int | None = None,
         population_size: int | None = None,
-        diagonal: bool = False,
+        diagonal: bool | None = None,
     ):
         if int(dim) < 1:
             raise ValueError(f"dim must be >= 1, got {dim}")
@@ -86,7 +168,10 @@ class SearchOptimizer(ABC):
         mean_arr = np.zeros(self.dim) if mean is None else np.asarray(mean, dtype=np.float64).reshape(-1)
         if mean_arr.shape[0] != self.dim:
             raise ValueError(f"mean has length {mean_arr.shape[0]}, expected dim={self.dim}")
-        self.diagonal = bool(diagonal)
+        self.diagonal = resolve_diagonal(self.dim, diagonal, type(self).__name__)
+        self.initial_std = float(sigma)
+        #: consecutive generations whose returns were all equal
+        self.flat_generations = 0
         self.dist: Gaussian | DiagGaussian = (
             DiagGaussian(mean_arr, sigma) if self.diagonal else Gaussian(mean_arr, chol=sigma * np.eye(self.dim))
         )
@@ -147,7 +232,14 @@ class SearchOptimizer(ABC):
         thetas = check_thetas(thetas, self.dim)
         returns = check_returns(returns, thetas.shape[0])
         old = self.dist.copy()
-        stats = self._update(thetas, returns)
+        if self.skip_flat_generations and self._is_flat(returns):  # no information: keep the distribution
+            self.flat_generations += 1
+            stats: dict[str, float] = {"flat": 1.0}
+        else:
+            self.flat_generations = 0
+            stats = self._update(thetas, returns)
+            stats["flat"] = 0.0
+            stats["std_clamped"] = float(self._bound_step_size())
         self.generation += 1
         stats.update(
             kl=self.dist.kl(old),
@@ -157,6 +249,36 @@ class SearchOptimizer(ABC):
             std=float(np.mean(np.sqrt(np.diag(self.dist.cov)))),
         )
         return stats
+
+    def stop(self) -> list[str]:
+        """Termination criteria met by the current state: ``"nonfinite"``, ``"tolx"``, ``"tolupsigma"``,
+        ``"flatfitness"`` (:func:`stop_criteria`, tolerances of :class:`StepSizeControl`); empty while the search can
+        go on. Nothing stops by itself: the caller decides (the SB3 engine logs, warns or restarts).
+
+        :return: the names of the criteria met.
+        """
+        factor = self.dist.std if isinstance(self.dist, DiagGaussian) else self.dist.chol
+        return stop_criteria(self.dist.mean, factor, self.initial_std, self.flat_generations, self)
+
+    def _is_flat(self, returns: np.ndarray) -> bool:
+        """Whether the generation says nothing (all returns equal); subclasses with more signal override it."""
+        return returns_are_flat(returns)
+
+    def _bound_step_size(self) -> bool:
+        """Clamp the standard deviation along every principal axis into the bounds of :class:`StepSizeControl`.
+
+        :return: whether anything was clamped.
+        """
+        lo, hi = self.min_std_ratio * self.initial_std, self.max_std_ratio * self.initial_std
+        if isinstance(self.dist, DiagGaussian):
+            new, _ = bound_std(self.dist.std, lo, hi, self.max_condition)
+            if new is not None:
+                self.dist = DiagGaussian(self.dist.mean, new)
+        else:
+            new, _ = bound_std(self.dist.chol, lo, hi, self.max_condition)
+            if new is not None:
+                self.dist = Gaussian(self.dist.mean, chol=new)
+        return new is not None
 
     @abstractmethod
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
@@ -174,6 +296,8 @@ class SearchOptimizer(ABC):
             "generation": self.generation,
             "population_size": self.population_size,
             "diagonal": self.diagonal,
+            "initial_std": self.initial_std,
+            "flat_generations": self.flat_generations,
             "mean": self.dist.mean.copy(),
             "factor": (self.dist.std if isinstance(self.dist, DiagGaussian) else self.dist.chol).copy(),
             "rng": copy.deepcopy(self.rng.bit_generator.state),
@@ -196,6 +320,8 @@ class SearchOptimizer(ABC):
         self.generation = int(state["generation"])
         self.population_size = int(state["population_size"])
         self.diagonal = bool(state["diagonal"])
+        self.initial_std = float(state.get("initial_std", self.initial_std))
+        self.flat_generations = int(state.get("flat_generations", 0))
         mean, factor = (
             np.asarray(state["mean"], dtype=np.float64),
             np.asarray(state["factor"], dtype=np.float64),

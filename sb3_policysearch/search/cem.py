@@ -25,12 +25,16 @@ class CEMOptimizer(SearchOptimizer):
     sphere the search stalls about ``2 sigma_0`` from where it started), so it is on by default; set
     ``extra_noise=0`` for the textbook method.
 
+    Returns that say nothing: a generation of equal returns has no elites and keeps the distribution (a refit to
+    arbitrary "elites" would shrink it by the elite fit's ``(n_e - 1) / n_e`` per generation); ties at the elite
+    boundary share their elite places (:meth:`sample_weights`).
+
     :param dim: search dimension.
     :param mean: initial mean.
     :param sigma: initial standard deviation.
     :param seed: random seed.
     :param population_size: candidates per generation (default ``max(16, 2 * (4 + floor(3 ln d)))``).
-    :param diagonal: fit a diagonal covariance.
+    :param diagonal: fit a diagonal covariance (None: above ``FULL_COVARIANCE_MAX_DIM`` dimensions).
     :param elite_fraction: fraction of the population used for the fit (at least 2 candidates).
     :param smoothing: ``alpha`` in ``[0, 1)``, the weight kept on the previous distribution.
     :param extra_noise: variance added to every coordinate after the fit, in units of ``sigma_0^2``.
@@ -56,7 +60,7 @@ class CEMOptimizer(SearchOptimizer):
         sigma: float = 1.0,
         seed: int | None = None,
         population_size: int | None = None,
-        diagonal: bool = False,
+        diagonal: bool | None = None,
         elite_fraction: float = 0.25,
         smoothing: float = 0.0,
         extra_noise: float = 0.3,
@@ -95,13 +99,19 @@ class CEMOptimizer(SearchOptimizer):
     def sample_weights(self, returns: np.ndarray) -> np.ndarray:
         """The weights of the maximum-likelihood refit: uniform over the elites, zero elsewhere.
 
+        Ties are not information: when the elite boundary falls inside a group of equal returns, the group shares
+        the elite places it straddles equally (the weights of average ranks), instead of letting the candidates'
+        order pick some of them. Without ties this is the textbook top-``n_e`` selection.
+
         :param returns: returns ``(n,)``.
         :return: normalised weights ``(n,)``.
         """
         n_e = self.n_elite(returns.shape[0])
-        w = np.zeros(returns.shape[0])
-        w[np.argsort(-returns, kind="stable")[:n_e]] = 1.0 / n_e
-        return w
+        threshold = np.sort(returns)[::-1][n_e - 1]  # the n_e-th best return
+        above, tied = returns > threshold, returns == threshold
+        w = np.where(above, 1.0, 0.0)
+        w[tied] = (n_e - int(np.sum(above))) / int(np.sum(tied))
+        return w / n_e
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         w = self.sample_weights(returns)

@@ -11,6 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.linalg
 
+from sb3_policysearch.search.base import StepSizeControl, stop_criteria
 from sb3_policysearch.search.duals import (
     contextual_reps_dual,
     project_steps,
@@ -18,10 +19,18 @@ from sb3_policysearch.search.duals import (
     solve_reps_dual_with_values,
 )
 from sb3_policysearch.search.gaussian import ContextualGaussian, default_context_features
-from sb3_policysearch.search.linalg import cholesky
+from sb3_policysearch.search.linalg import bound_std, cholesky
 from sb3_policysearch.search.more import adapt_entropy_loss
-from sb3_policysearch.search.surrogate import fit_contextual_quadratic, quadratic_features, r2_score
-from sb3_policysearch.search.utils import check_returns, check_thetas, mixture_log_weights
+from sb3_policysearch.search.surrogate import (
+    ReturnScaling,
+    fit_contextual_quadratic,
+    model_features,
+    quadratic_features,
+    r2_score,
+    resolve_model,
+    standardize_returns,
+)
+from sb3_policysearch.search.utils import check_returns, check_thetas, mixture_log_weights, returns_are_flat
 
 __all__ = [
     "ContextualMOREOptimizer",
@@ -31,9 +40,13 @@ __all__ = [
 ]
 
 
-class ContextualSearchOptimizer:
+class ContextualSearchOptimizer(StepSizeControl):
     """Base of the contextual optimizers: ``ask(contexts)`` draws one candidate per context,
     ``tell(thetas, returns, contexts)`` updates ``M`` and ``Sigma``. Returns are maximised.
+
+    As :class:`~sb3_policysearch.search.SearchOptimizer`: a generation whose returns are all equal keeps the
+    distribution (and the sample pools) unchanged, the step size stays inside the bounds of
+    :class:`~sb3_policysearch.search.base.StepSizeControl`, and :meth:`stop` names the termination criteria met.
 
     :param dim: dimension of ``theta``.
     :param context_dim: dimension of the context ``c``.
@@ -69,6 +82,9 @@ class ContextualSearchOptimizer:
         self.population_size = int(population_size or self.default_population_size(dim, n_features))
         self.rng = np.random.default_rng(seed)
         self.generation = 0
+        self.initial_std = float(sigma)
+        #: consecutive generations whose returns were all equal
+        self.flat_generations = 0
         # running sums of the non-constant context features [count, sum, sum of squares]: the scale in which
         # ridge penalties and the surrogate's context inputs are expressed (a generation's few contexts may
         # span a tiny range in some direction; their own spread would inflate coefficients there)
@@ -160,7 +176,14 @@ class ContextualSearchOptimizer:
         self._n_contexts += phi.shape[0]
         self._feature_sum = self._feature_sum + phi.sum(axis=0)
         self._feature_sq = self._feature_sq + (phi**2).sum(axis=0)
-        stats = self._update(thetas, returns, contexts)
+        if returns_are_flat(returns):  # no information: keep the distribution
+            self.flat_generations += 1
+            stats: dict[str, float] = {"flat": 1.0}
+        else:
+            self.flat_generations = 0
+            stats = self._update(thetas, returns, contexts)
+            stats["flat"] = 0.0
+            stats["std_clamped"] = float(self._bound_step_size())
         self.generation += 1
         stats.update(
             kl=self.dist.expected_kl(old, contexts),
@@ -173,6 +196,26 @@ class ContextualSearchOptimizer:
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray, contexts: np.ndarray) -> dict[str, float]:
         raise NotImplementedError
+
+    def stop(self) -> list[str]:
+        """Termination criteria met (:func:`~sb3_policysearch.search.base.stop_criteria` on ``M`` and ``Sigma``):
+        ``"nonfinite"``, ``"tolx"``, ``"tolupsigma"``, ``"flatfitness"``; empty while the search can go on.
+
+        :return: the names of the criteria met.
+        """
+        return stop_criteria(self.dist.gain, self.dist.chol, self.initial_std, self.flat_generations, self)
+
+    def _bound_step_size(self) -> bool:
+        """Clamp the standard deviations along the principal axes of ``Sigma`` (see
+        :class:`~sb3_policysearch.search.base.StepSizeControl`).
+
+        :return: whether anything was clamped.
+        """
+        lo, hi = self.min_std_ratio * self.initial_std, self.max_std_ratio * self.initial_std
+        new, _ = bound_std(self.dist.chol, lo, hi, self.max_condition)
+        if new is not None:
+            self.dist = ContextualGaussian(self.dist.gain, chol=new, features=self.dist.features)
+        return new is not None
 
     def state_dict(self) -> dict[str, Any]:
         """Complete state, deep-copied.
@@ -189,6 +232,8 @@ class ContextualSearchOptimizer:
             "chol": self.dist.chol.copy(),
             "rng": copy.deepcopy(self.rng.bit_generator.state),
             "feature_sums": (self._n_contexts, self._feature_sum.copy(), self._feature_sq.copy()),
+            "initial_std": self.initial_std,
+            "flat_generations": self.flat_generations,
         }
         state.update(copy.deepcopy({k: getattr(self, k) for k in self.state_attributes}))
         return state
@@ -211,6 +256,8 @@ class ContextualSearchOptimizer:
             np.asarray(state["gain"]), chol=np.asarray(state["chol"]), features=self.dist.features
         )
         self.rng.bit_generator.state = state["rng"]
+        self.initial_std = float(state.get("initial_std", self.initial_std))
+        self.flat_generations = int(state.get("flat_generations", 0))
         n, total, squares = state["feature_sums"]
         self._n_contexts, self._feature_sum, self._feature_sq = int(n), np.asarray(total), np.asarray(squares)
         for key in self.state_attributes:
@@ -414,10 +461,11 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
     Each generation:
 
     1. whiten the pool by the current distribution, ``z = L^-1 (theta - M phi(c))``, standardise the context
-       features ``psi = (phi_1:(c) - m) / s``, and fit ``R ~ z' A z + z' (a + B psi) + h(psi)`` by ridge
-       regression (:func:`~sb3_policysearch.search.surrogate.fit_contextual_quadratic`; ``h`` quadratic in
-       ``psi``, plus one intercept per generation under ``generation_offsets``, or one per context when
-       contexts repeat);
+       features ``psi = (phi_1:(c) - m) / s``, make the returns scale- and shift-free as MORE does
+       (:func:`~sb3_policysearch.search.surrogate.standardize_returns`), and fit
+       ``R ~ z' A z + z' (a + B psi) + h(psi)`` by ridge regression
+       (:func:`~sb3_policysearch.search.surrogate.fit_contextual_quadratic`; ``h`` quadratic in ``psi``, plus
+       one intercept per generation under ``generation_offsets``, or one per context when contexts repeat);
     2. minimise the dual ``g(eta, omega) = mean_c g_MORE(eta, omega; A, a + B psi(c))`` (the context value
        baseline is ``h``, which drops out; :func:`~sb3_policysearch.search.duals.solve_more_dual` with one linear
        term per context). The new policy is ``Sigma' = L F^-1 L'`` with ``F = (eta I - 2A) / (eta + omega)``
@@ -442,6 +490,8 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
     :param ridge: ridge penalty of the model fit relative to the pool size (None: chosen by leave-one-out
         cross-validation).
     :param generation_offsets: one model intercept per generation (returns comparable within a generation only).
+    :param model: ``"full"`` or ``"diagonal"`` ``A`` (None: full up to
+        :data:`~sb3_policysearch.search.surrogate.FULL_MODEL_MAX_DIM` dimensions, diagonal above, with a notice).
     """
 
     name = "contextual_more"
@@ -457,6 +507,7 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
         "eta",
         "omega",
         "_last_entropy_loss",
+        "model",
     )
 
     def __init__(
@@ -477,10 +528,12 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
         pool_size: int | None = None,
         ridge: float | None = 1e-6,
         generation_offsets: bool = False,
+        model: str | None = None,
     ):
         super().__init__(
             dim, context_dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, features=features
         )
+        self.model = resolve_model(self.dim, model, False, "contextual MORE")
         min_entropy_loss = entropy_loss if min_entropy_loss is None else min_entropy_loss
         if epsilon <= 0 or entropy_loss < 0 or min_entropy_loss < 0:
             raise ValueError("epsilon must be > 0 and the entropy-loss bounds >= 0")
@@ -489,7 +542,7 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
         self.max_entropy_loss = None if max_entropy_loss is None else float(max_entropy_loss)
         self.adapt_entropy = bool(adapt_entropy)
         k = self.dist.gain.shape[1] - 1
-        n_features = 1 + dim + dim * (dim + 1) // 2 + dim * k + k + k * (k + 1) // 2
+        n_features = model_features(dim, self.model) + dim * k + k + k * (k + 1) // 2
         self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
         self.ridge = None if ridge is None else float(ridge)
         self.generation_offsets = bool(generation_offsets)
@@ -505,10 +558,10 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
     def _adapt(self, thetas: np.ndarray, returns: np.ndarray, contexts: np.ndarray) -> float:
         if self._predictor is None:
             return float("nan")
-        model, dist, m, s, offset, scale = self._predictor
+        model, dist, m, s, scaling = self._predictor
         phi = dist._phi(contexts)
         z = scipy.linalg.solve_triangular(dist.chol, (thetas - dist.mean(contexts)).T, lower=True).T
-        y = (returns - offset) / scale
+        y = scaling(returns)
         r2 = r2_score(model(z, self._psi(phi, m, s)), y, np.zeros(len(y)) if self.generation_offsets else None)
         if self.adapt_entropy:
             self.entropy_loss = adapt_entropy_loss(
@@ -522,22 +575,22 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
         new_rows = [thetas, contexts, returns, np.full(len(returns), float(self.generation))]
         self._pool = [np.concatenate([a, b])[-self.pool_size :] for a, b in zip(self._pool, new_rows, strict=True)]
         x, ctx, ret, gen = self._pool
-        scale = float(np.std(ret))
-        if scale <= 1e-12 * max(1.0, float(np.max(np.abs(ret)))):
-            self._predictor = None
-            return {"entropy_loss": self.entropy_loss}
-        offset = float(np.mean(ret))
-        phi = old._phi(ctx)
-        m, s = self.feature_scale()
-        z = scipy.linalg.solve_triangular(old.chol, (x - old.mean(ctx)).T, lower=True).T
         groups = gen if self.generation_offsets else None
         ctx_group = _repeated_context_groups(ctx)
         if ctx_group is not None:  # repeated contexts: one intercept each (a free context value)
             groups = ctx_group
+        standardized = standardize_returns(ret, groups)
+        if standardized is None:
+            self._predictor = None
+            return {"entropy_loss": self.entropy_loss}
+        y, scaling = standardized
+        phi = old._phi(ctx)
+        m, s = self.feature_scale()
+        z = scipy.linalg.solve_triangular(old.chol, (x - old.mean(ctx)).T, lower=True).T
         psi = self._psi(phi, m, s)
         if _too_few_contexts(phi):  # no context terms from them
             psi = np.zeros_like(psi)
-        model = fit_contextual_quadratic(z, psi, (ret - offset) / scale, self.ridge, groups)
+        model = fit_contextual_quadratic(z, psi, y, self.ridge, groups, diagonal=self.model == "diagonal")
         d = self.dim
         entropy_bound = 0.5 * d * (np.log(2 * np.pi) + 1.0) - self.entropy_loss
         psi_now = self._psi(old._phi(contexts), m, s)
@@ -545,16 +598,17 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
         sol = solve_more_dual(model.quad, lin, self.epsilon, entropy_bound, init=(self.eta, self.omega))
         self.eta, self.omega = sol.eta, sol.omega
         # mu'(c) - M phi(c) = L F^-1 (a + B psi(c)) / (eta + omega), psi = (phi_1: - m) / s: linear in phi(c)
-        shift = old.chol @ sol.cov / (sol.eta + sol.omega)
+        new_cov = np.diag(sol.cov) if sol.cov.ndim == 1 else sol.cov
+        shift = old.chol @ new_cov / (sol.eta + sol.omega)
         delta = np.concatenate(
             [(shift @ (model.lin - model.cross @ (m / s)))[:, None], shift @ model.cross / s[None, :]], axis=1
         )
         fitted = ContextualGaussian(
-            old.gain + delta, chol=cholesky(old.chol @ sol.cov @ old.chol.T), features=old.features
+            old.gain + delta, chol=cholesky(old.chol @ new_cov @ old.chol.T), features=old.features
         )
         # the dual is solved numerically: guarantee both bounds exactly
         self.dist, t_mean, t_cov = _interpolate_contextual(old, fitted, contexts, self.epsilon, self.entropy_loss, ctx)
-        self._predictor = (model, old, m, s, offset, scale)
+        self._predictor = (model, old, m, s, scaling)
         self._last_entropy_loss = old.entropy() - self.dist.entropy()
         return {
             "eta": sol.eta,
@@ -580,6 +634,11 @@ class ContextualMOREOptimizer(ContextualSearchOptimizer):
 
         :param state: the state.
         """
-        super().load_state_dict(state)
+        self.model = "full"  # states written before the diagonal model existed
+        super().load_state_dict({"model": "full", **state})
         self._pool = [np.asarray(a) for a in state["pool"]]
-        self._predictor = copy.deepcopy(state["predictor"])
+        predictor = copy.deepcopy(state["predictor"])
+        if predictor is not None and len(predictor) == 6:  # written before the winsorised scaling: plain z-scores
+            *head, offset, scale = predictor
+            predictor = (*head, ReturnScaling(0.0, 1.0, float("inf"), float(offset), float(scale)))
+        self._predictor = predictor

@@ -352,13 +352,19 @@ def more_closed_form(quad: np.ndarray, lin: np.ndarray, eta: float, omega: float
     """The MORE update in whitened coordinates (Abdolmaleki et al. 2015, the lecture's "Fit Return Function"):
     precision ``F = (eta I - 2 A) / (eta + omega)``, linear part ``f = a / (eta + omega)``.
 
-    :param quad: surrogate ``A``.
+    :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)`` (a diagonal model).
     :param lin: surrogate ``a`` ``(d,)``, or one per context ``(n, d)`` (contextual MORE: ``a + B psi(c)``).
     :param eta: KL multiplier (``eta I - 2 A`` must be positive definite).
     :param omega: entropy multiplier.
-    :return: the new mean ``F^-1 f`` (``(d,)`` or ``(n, d)``, as ``lin``) and covariance ``F^-1``.
+    :return: the new mean ``F^-1 f`` (``(d,)`` or ``(n, d)``, as ``lin``) and covariance ``F^-1`` (its diagonal
+        ``(d,)`` for a diagonal model).
     """
     d = quad.shape[0]
+    if quad.ndim == 1:  # diagonal model: F and its inverse are diagonal
+        prec = (eta - 2.0 * quad) / (eta + omega)
+        if np.any(prec <= 0):
+            raise np.linalg.LinAlgError("eta - 2 A is not positive")
+        return (lin / (eta + omega)) / prec, 1.0 / prec
     chol = np.linalg.cholesky((eta * np.eye(d) - 2.0 * quad) / (eta + omega))
     inv_chol = scipy.linalg.solve_triangular(chol, np.eye(d), lower=True)
     cov = inv_chol.T @ inv_chol
@@ -381,7 +387,7 @@ def more_dual(
 
     :param eta: KL multiplier.
     :param omega: entropy multiplier (0 when there is no entropy bound).
-    :param quad: surrogate ``A``.
+    :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)``.
     :param lin: surrogate ``a`` ``(d,)``, or ``(n, d)``: one per context.
     :param epsilon: KL bound.
     :param entropy_bound: lower bound ``beta`` on the new entropy (whitened), or None.
@@ -389,6 +395,19 @@ def more_dual(
     """
     d = quad.shape[0]
     beta = 0.0 if entropy_bound is None else entropy_bound
+    log2pi = float(np.log(2.0 * np.pi))
+    if quad.ndim == 1:  # diagonal model: the same terms with a diagonal F
+        prec = (eta - 2.0 * quad) / (eta + omega)
+        if np.any(prec <= 0):
+            return float("inf"), np.array([-1.0, 0.0])
+        f = np.atleast_2d(lin) / (eta + omega)
+        fv = float(np.mean(np.sum(f**2 / prec, axis=1)))
+        log_det_f = float(np.sum(np.log(prec)))
+        g = eta * epsilon - omega * beta - 0.5 * eta * d * log2pi + 0.5 * (eta + omega) * (d * log2pi - log_det_f + fv)
+        mean_sq = float(np.mean(np.sum((f / prec) ** 2, axis=1)))
+        kl = 0.5 * (float(np.sum(1.0 / prec)) + mean_sq - d + log_det_f)
+        entropy = 0.5 * (d * (log2pi + 1.0) - log_det_f)
+        return g, np.array([epsilon - kl, (entropy - beta) if entropy_bound is not None else 0.0])
     try:
         chol = np.linalg.cholesky((eta * np.eye(d) - 2.0 * quad) / (eta + omega))
     except np.linalg.LinAlgError:
@@ -397,7 +416,6 @@ def more_dual(
     v = scipy.linalg.solve_triangular(chol, f.T, lower=True)  # F^-1/2 f for each context
     fv = float(np.mean(np.sum(v**2, axis=0)))  # mean f' F^-1 f
     log_det_f = 2.0 * float(np.sum(np.log(np.diag(chol))))
-    log2pi = float(np.log(2.0 * np.pi))
     g = eta * epsilon - omega * beta - 0.5 * eta * d * log2pi + 0.5 * (eta + omega) * (d * log2pi - log_det_f + fv)
     # KL(N(m, F^-1) || N(0, I)) = (tr F^-1 + m'm - d + log|F|) / 2, with m = F^-1 f (m'm = |F^-1/2 v|^2)
     inv_chol = scipy.linalg.solve_triangular(chol, np.eye(d), lower=True)
@@ -410,10 +428,10 @@ def more_dual(
 def more_eta_lower_bound(quad: np.ndarray) -> float:
     """Smallest ``eta`` for which ``eta I - 2 A`` is positive definite (plus a relative margin).
 
-    :param quad: surrogate ``A``.
+    :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)``.
     :return: the bound (``>= 1e-10``).
     """
-    top = float(np.linalg.eigvalsh(2.0 * quad)[-1])
+    top = float(np.max(2.0 * quad)) if quad.ndim == 1 else float(np.linalg.eigvalsh(2.0 * quad)[-1])
     return max(top * (1.0 + 1e-6) + 1e-10, 1e-10)
 
 
@@ -430,7 +448,8 @@ def solve_more_dual(
     bound comes from the eigenvalues of ``2A``, so the new precision is positive definite by construction and
     the model is never clipped.
 
-    :param quad: surrogate ``A`` (whitened).
+    :param quad: surrogate ``A`` (whitened), or its diagonal (a diagonal model: the solution's ``cov`` is then the
+        diagonal of the new covariance).
     :param lin: surrogate ``a`` (whitened).
     :param epsilon: KL bound.
     :param entropy_bound: lower bound on the new (whitened) entropy, or None.

@@ -10,6 +10,7 @@ import numpy as np
 import scipy.linalg
 
 __all__ = [
+    "bound_std",
     "cholesky",
     "gaussian_entropy",
     "gaussian_kl",
@@ -111,3 +112,36 @@ def gaussian_kl(mean_p: np.ndarray, chol_p: np.ndarray, mean_q: np.ndarray, chol
         maha = float(b @ b)
     kl = 0.5 * (trace + maha - d + log_det_from_chol(chol_q) - log_det_from_chol(chol_p))
     return max(kl, 0.0)
+
+
+def bound_std(
+    factor: np.ndarray, min_std: float, max_std: float, max_condition: float
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Clamp the standard deviations of a Gaussian along its principal axes to ``[lo, max_std]``, ``lo = max(min_std,
+    s_max / sqrt(max_condition))`` (``s_max`` the largest one after the upper clamp), keeping the axes.
+
+    :param factor: lower Cholesky factor ``(d, d)`` or standard deviations ``(d,)``.
+    :param min_std: smallest standard deviation.
+    :param max_std: largest standard deviation.
+    :param max_condition: largest condition number of the covariance.
+    :return: ``(new_factor, stds)``: the clamped factor of the same form (None when nothing had to change) and the
+        standard deviations along the principal axes before the clamp.
+    """
+    if factor.ndim == 1:
+        std = np.abs(factor)
+        hi = min(max_std, float(np.max(std)))
+        lo = max(min_std, hi / float(np.sqrt(max_condition)))
+        if float(np.min(std)) >= lo and float(np.max(std)) <= max_std:
+            return None, std
+        return np.clip(std, lo, max(lo, hi)), std
+    std = np.linalg.svd(factor, compute_uv=False)  # singular values of L: square roots of the eigenvalues of L L'
+    hi = min(max_std, float(np.max(std)))
+    lo = max(min_std, hi / float(np.sqrt(max_condition)))
+    if float(np.min(std)) >= lo and float(np.max(std)) <= max_std:
+        return None, std
+    eigvals, basis = np.linalg.eigh(symmetrize(factor @ factor.T))
+    clamped = np.clip(np.sqrt(np.maximum(eigvals, 0.0)), lo, max(lo, hi))
+    # the triangular factor of V S^2 V' from a QR of (V S)' = Q R, L = R': exact to rounding relative to each axis,
+    # where a Cholesky of the product would lose the shortest axes of a covariance of condition 1e14
+    chol = np.asarray(scipy.linalg.qr((basis * clamped).T, mode="r")[0]).T
+    return chol * np.where(np.diag(chol) < 0, -1.0, 1.0)[None, :], std

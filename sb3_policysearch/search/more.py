@@ -10,8 +10,16 @@ import scipy.linalg
 
 from sb3_policysearch.search.base import SearchOptimizer, default_population_size
 from sb3_policysearch.search.duals import interpolate_to_bounds, solve_more_dual
-from sb3_policysearch.search.gaussian import Gaussian
-from sb3_policysearch.search.surrogate import QuadraticModel, fit_quadratic, r2_score
+from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
+from sb3_policysearch.search.surrogate import (
+    QuadraticModel,
+    ReturnScaling,
+    fit_quadratic,
+    model_features,
+    r2_score,
+    resolve_model,
+    standardize_returns,
+)
 
 __all__ = ["MOREOptimizer", "adapt_entropy_loss"]
 
@@ -43,7 +51,10 @@ class MOREOptimizer(SearchOptimizer):
     Each generation:
 
     1. fit ``R(z) ~ z' A z + a' z + a0`` by ridge regression on the sample pool (the last ``pool_size``
-       candidates), whitened by the current distribution, ``z = L^-1 (theta - mu)``, returns standardised;
+       candidates), whitened by the current distribution, ``z = L^-1 (theta - mu)``, on returns made scale- and
+       shift-free by a winsorised standardisation
+       (:func:`~sb3_policysearch.search.surrogate.standardize_returns`: the plain z-score unless some returns are
+       outliers, whose influence it bounds);
     2. solve the dual of ``max E_pi[R]  s.t.  KL(pi || pi_old) <= epsilon,  H(pi) >= H(pi_old) - gamma_k``
        for ``(eta, omega)`` (:func:`~sb3_policysearch.search.duals.solve_more_dual`); the new Gaussian is
        ``Lambda = (eta Lambda_old - 2A) / (eta + omega)``, ``m = (eta m_old + a) / (eta + omega)`` in natural
@@ -60,6 +71,13 @@ class MOREOptimizer(SearchOptimizer):
     bound allows (10-d sphere: ~540 evaluations to 1e-8, pycma ~1270); where its predictions fail (curved
     valleys, noise) it falls back to the classic schedule, which is slow but safe (10-d Rosenbrock: ~11.6k,
     pycma ~4.7k).
+
+    **Model form.** A full model has ``1 + d + d (d + 1) / 2`` coefficients; above
+    :data:`~sb3_policysearch.search.surrogate.FULL_MODEL_MAX_DIM` dimensions (and always with a diagonal
+    distribution) a diagonal model ``z' diag(A) z + a' z + a0`` is fitted instead (one-line notice), whose update is
+    the same closed form with a diagonal ``F``.
+
+    **Returns that say nothing.** A generation of equal returns leaves the distribution and the pool unchanged.
 
     :param dim: search dimension.
     :param mean: initial mean.
@@ -79,6 +97,9 @@ class MOREOptimizer(SearchOptimizer):
         generation, as under common random numbers, where each generation plays its own episode seeds: a shared
         intercept would make the model explain the seeds' difficulty by the parameters). The out-of-sample
         ``R^2`` is then taken on the new generation's centred returns.
+    :param diagonal: diagonal search distribution (None: above ``FULL_COVARIANCE_MAX_DIM`` dimensions).
+    :param model: ``"full"`` or ``"diagonal"`` quadratic model (None: full up to ``FULL_MODEL_MAX_DIM``
+        dimensions with a full distribution, diagonal otherwise).
     """
 
     name = "more"
@@ -94,6 +115,7 @@ class MOREOptimizer(SearchOptimizer):
         "omega",
         "_last_entropy_loss",
         "generation_offsets",
+        "model",
     )
 
     def __init__(
@@ -112,8 +134,11 @@ class MOREOptimizer(SearchOptimizer):
         pool_size: int | None = None,
         ridge: float = 1e-6,
         generation_offsets: bool = False,
+        diagonal: bool | None = None,
+        model: str | None = None,
     ):
-        super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, diagonal=False)
+        super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, diagonal=diagonal)
+        self.model = resolve_model(self.dim, model, self.diagonal, "MORE")
         self.generation_offsets = bool(generation_offsets)
         min_entropy_loss = entropy_loss if min_entropy_loss is None else min_entropy_loss
         if epsilon <= 0 or entropy_loss < 0 or min_entropy_loss < 0:
@@ -123,13 +148,13 @@ class MOREOptimizer(SearchOptimizer):
         self.min_entropy_loss = float(min_entropy_loss)
         self.max_entropy_loss = None if max_entropy_loss is None else float(max_entropy_loss)
         self.adapt_entropy = bool(adapt_entropy)
-        n_features = 1 + dim + dim * (dim + 1) // 2
+        n_features = model_features(self.dim, self.model)
         self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
         self.ridge = float(ridge)
         self.eta = 1.0
         self.omega = 1.0
-        # the last model, to score the next generation out of sample: (model, mean, chol, offset, scale)
-        self._predictor: tuple[QuadraticModel, np.ndarray, np.ndarray, float, float] | None = None
+        # the last model, to score the next generation out of sample: (model, mean, factor, return scaling)
+        self._predictor: tuple[QuadraticModel, np.ndarray, np.ndarray, ReturnScaling] | None = None
         self._last_entropy_loss = self.entropy_loss
         self._pool_x = np.zeros((0, dim))
         self._pool_r = np.zeros(0)
@@ -144,14 +169,22 @@ class MOREOptimizer(SearchOptimizer):
         """
         return default_population_size(dim)
 
+    def _whiten(self, x: np.ndarray, mean: np.ndarray, factor: np.ndarray) -> np.ndarray:
+        if factor.ndim == 1:
+            return (x - mean) / factor
+        return scipy.linalg.solve_triangular(factor, (x - mean).T, lower=True).T
+
     def _adapt(self, thetas: np.ndarray, returns: np.ndarray) -> float:
         """Score the new candidates with the previous model; adapt ``gamma``; return the out-of-sample R^2."""
         if self._predictor is None:
             return float("nan")
-        model, mean, chol, offset, scale = self._predictor
-        z = scipy.linalg.solve_triangular(chol, (thetas - mean).T, lower=True).T
-        y = (returns - offset) / scale
-        r2 = _r2(model, z, y, np.zeros(len(y)) if self.generation_offsets else None)
+        model, mean, factor, scaling = self._predictor
+        r2 = _r2(
+            model,
+            self._whiten(thetas, mean, factor),
+            scaling(returns),
+            np.zeros(len(returns)) if self.generation_offsets else None,
+        )
         if self.adapt_entropy:
             self.entropy_loss = adapt_entropy_loss(
                 self.entropy_loss, r2, self._last_entropy_loss, self.min_entropy_loss, self.max_entropy_loss
@@ -160,30 +193,33 @@ class MOREOptimizer(SearchOptimizer):
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         old = self.dist
-        assert isinstance(old, Gaussian)
         r2_next = self._adapt(thetas, returns)
         self._pool_x = np.concatenate([self._pool_x, thetas])[-self.pool_size :]
         self._pool_r = np.concatenate([self._pool_r, returns])[-self.pool_size :]
         self._pool_g = np.concatenate([self._pool_g, np.full(len(returns), self.generation)])[-self.pool_size :]
-        scale = float(np.std(self._pool_r))
-        if scale <= 1e-12 * max(1.0, float(np.max(np.abs(self._pool_r)))):
+        groups = self._pool_g if self.generation_offsets else None
+        standardized = standardize_returns(self._pool_r, groups)
+        if standardized is None:
             self._predictor = None
             return {"entropy_loss": self.entropy_loss}  # flat returns: nothing to learn from
-        offset = float(np.mean(self._pool_r))
-        z = scipy.linalg.solve_triangular(old.chol, (self._pool_x - old.mean).T, lower=True).T
-        groups = self._pool_g if self.generation_offsets else None
-        model = fit_quadratic(z, (self._pool_r - offset) / scale, ridge=self.ridge, groups=groups)
+        y, scaling = standardized
+        factor = old.std if isinstance(old, DiagGaussian) else old.chol
+        z = self._whiten(self._pool_x, old.mean, factor)
+        model = fit_quadratic(z, y, ridge=self.ridge, groups=groups, diagonal=self.model == "diagonal")
         gamma = self.entropy_loss if np.isfinite(self.entropy_loss) else None
         entropy_bound = None if gamma is None else 0.5 * self.dim * (np.log(2 * np.pi) + 1.0) - gamma
         sol = solve_more_dual(model.quad, model.lin, self.epsilon, entropy_bound, init=(self.eta, self.omega))
         self.eta, self.omega = sol.eta, sol.omega
-        new = Gaussian(old.mean + old.chol @ sol.mean, cov=old.chol @ sol.cov @ old.chol.T)
+        new: Gaussian | DiagGaussian
+        if isinstance(old, DiagGaussian):  # diagonal model and distribution: Sigma' = diag(std) F^-1 diag(std)
+            new = DiagGaussian(old.mean + old.std * sol.mean, old.std * np.sqrt(sol.cov))
+        else:
+            cov = sol.cov[None, :] * old.chol if sol.cov.ndim == 1 else old.chol @ sol.cov
+            new = Gaussian(old.mean + old.chol @ sol.mean, cov=cov @ old.chol.T)
         # the dual is solved numerically: guarantee both bounds exactly
-        new_dist, t_mean, t_cov = interpolate_to_bounds(old, new, self.epsilon, gamma)
-        assert isinstance(new_dist, Gaussian)
-        self.dist = new_dist
-        self._predictor = (model, old.mean.copy(), old.chol.copy(), offset, scale)
-        self._last_entropy_loss = old.entropy() - new_dist.entropy()
+        self.dist, t_mean, t_cov = interpolate_to_bounds(old, new, self.epsilon, gamma)
+        self._predictor = (model, old.mean.copy(), factor.copy(), scaling)
+        self._last_entropy_loss = old.entropy() - self.dist.entropy()
         return {
             "eta": sol.eta,
             "omega": sol.omega,
@@ -191,27 +227,31 @@ class MOREOptimizer(SearchOptimizer):
             "model_r2_out_of_sample": r2_next,
             "mean_step": t_mean,
             "cov_step": t_cov,
-            "model_r2": _r2(model, z, (self._pool_r - offset) / scale, groups),
+            "model_r2": _r2(model, z, y, groups),
         }
 
     def _extra_state(self) -> dict[str, Any]:
         state = super()._extra_state()
         state.update(pool_x=self._pool_x.copy(), pool_r=self._pool_r.copy(), pool_g=self._pool_g.copy())
         if self._predictor is not None:
-            model, mean, chol, offset, scale = self._predictor
+            model, mean, factor, scaling = self._predictor
             state["predictor"] = {
                 "quad": model.quad.copy(),
                 "lin": model.lin.copy(),
                 "const": model.const,
                 "mean": mean.copy(),
-                "chol": chol.copy(),
-                "offset": offset,
-                "scale": scale,
+                "chol": factor.copy(),
+                "center": scaling.center,
+                "norm": scaling.norm,
+                "half_width": scaling.half_width,
+                "offset": scaling.offset,
+                "scale": scaling.scale,
             }
         return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        super()._load_extra_state(state)
+        self.model = "full"  # states written before the diagonal model existed
+        super()._load_extra_state({"model": "full", **state})
         self._pool_x = np.asarray(state["pool_x"], dtype=np.float64)
         self._pool_r = np.asarray(state["pool_r"], dtype=np.float64)
         self._pool_g = np.asarray(state["pool_g"], dtype=np.int64)
@@ -223,8 +263,14 @@ class MOREOptimizer(SearchOptimizer):
                 QuadraticModel(np.asarray(p["quad"]), np.asarray(p["lin"]), float(p["const"])),
                 np.asarray(p["mean"]),
                 np.asarray(p["chol"]),
-                float(p["offset"]),
-                float(p["scale"]),
+                # states written before the winsorised scaling: the plain z-score (center 0, norm 1, no clipping)
+                ReturnScaling(
+                    p.get("center", 0.0),
+                    float(p.get("norm", 1.0)),
+                    float(p.get("half_width", np.inf)),
+                    float(p["offset"]),
+                    float(p["scale"]),
+                ),
             )
         )
 

@@ -7,8 +7,8 @@ from typing import ClassVar
 import numpy as np
 
 from sb3_policysearch.search.base import SearchOptimizer
-from sb3_policysearch.search.gaussian import Gaussian
-from sb3_policysearch.search.utils import check_returns, exponential_weights
+from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
+from sb3_policysearch.search.utils import check_returns, exponential_weights, returns_are_flat
 
 __all__ = ["PI2CMAOptimizer"]
 
@@ -41,6 +41,12 @@ class PI2CMAOptimizer(SearchOptimizer):
     :param cov_learning_rate: ``lambda`` of the low-pass filter (1: the unfiltered update of the 2012 paper, which
         collapses on a 10-d sphere at f ~ 1.5 with the default population; 0.2 converges).
     :param min_std: lower bound on the standard deviation along every eigenvector (0: none).
+    :param diagonal: keep a diagonal covariance (the same update on the diagonal only: ``Sigma_new = diag(sum_k P_k
+        (theta_k - theta)^2)``); None: above ``FULL_COVARIANCE_MAX_DIM`` dimensions.
+
+    Returns that say nothing: with all returns (and, per time step, all costs-to-go) equal the weights are uniform,
+    and the update would still move the mean to the samples' average and refit the covariance to them, a random
+    walk whose log-determinant drifts down (Jensen); such a generation keeps the distribution instead.
     """
 
     name = "pi2cma"
@@ -57,8 +63,9 @@ class PI2CMAOptimizer(SearchOptimizer):
         h: float = 10.0,
         cov_learning_rate: float = 0.2,
         min_std: float = 0.0,
+        diagonal: bool | None = None,
     ):
-        super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size)
+        super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, diagonal=diagonal)
         if h <= 0 or not 0 < cov_learning_rate <= 1 or min_std < 0:
             raise ValueError("h must be > 0, cov_learning_rate in (0, 1] and min_std >= 0")
         self.h, self.cov_learning_rate, self.min_std = float(h), float(cov_learning_rate), float(min_std)
@@ -124,10 +131,20 @@ class PI2CMAOptimizer(SearchOptimizer):
         time_weights = (horizon - np.arange(horizon)).astype(np.float64)
         return p_steps @ (time_weights / time_weights.sum())
 
+    def _is_flat(self, returns: np.ndarray) -> bool:
+        if self._step_rewards is None:
+            return returns_are_flat(returns)
+        return returns_are_flat(np.cumsum(self._step_rewards[:, ::-1], axis=1), axis=0)  # every cost-to-go
+
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         old = self.dist
         p = self.candidate_weights(returns, self._step_rewards)
         steps = thetas - old.mean
+        if isinstance(old, DiagGaussian):
+            var = (1.0 - self.cov_learning_rate) * old.std**2 + self.cov_learning_rate * (p @ steps**2)
+            var = np.maximum(var, max(self.min_std**2, 1e-300 + 1e-14 * float(var.max())))
+            self.dist = DiagGaussian(p @ thetas, np.sqrt(var))
+            return {"effective_samples": float(1.0 / np.sum(p**2))}
         new_cov = (steps * p[:, None]).T @ steps  # around the old mean
         cov = (1.0 - self.cov_learning_rate) * old.cov + self.cov_learning_rate * new_cov
         eigvals, basis = np.linalg.eigh(0.5 * (cov + cov.T))

@@ -39,7 +39,7 @@ class REPSOptimizer(SearchOptimizer):
     :param sigma: initial standard deviation.
     :param seed: random seed.
     :param population_size: candidates per generation (default ``max(16, 2 d)``).
-    :param diagonal: diagonal covariance.
+    :param diagonal: diagonal covariance (None: above ``FULL_COVARIANCE_MAX_DIM`` dimensions).
     :param epsilon: KL bound per update.
     :param entropy_loss: bound ``gamma`` on the entropy loss per update (None: no bound). Without it the weighted
         fit shrinks the covariance too fast (the lecture: "reduces variance too quickly"): on a 10-d sphere REPS
@@ -71,7 +71,7 @@ class REPSOptimizer(SearchOptimizer):
         sigma: float = 1.0,
         seed: int | None = None,
         population_size: int | None = None,
-        diagonal: bool = False,
+        diagonal: bool | None = None,
         epsilon: float = 0.5,
         entropy_loss: float | None = 0.1,
         n_reuse: int = 2,

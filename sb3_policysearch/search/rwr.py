@@ -25,7 +25,7 @@ class RWROptimizer(CEMOptimizer):
     :param sigma: initial standard deviation.
     :param seed: random seed.
     :param population_size: candidates per generation (default as CEM).
-    :param diagonal: diagonal covariance.
+    :param diagonal: diagonal covariance (None: above ``FULL_COVARIANCE_MAX_DIM`` dimensions).
     :param beta: temperature of the exponential transformation (on returns scaled to ``[0, 1]``).
     :param smoothing: weight kept on the previous distribution.
     :param extra_noise: decaying extra variance, in units of ``sigma_0^2``.
@@ -44,7 +44,7 @@ class RWROptimizer(CEMOptimizer):
         sigma: float = 1.0,
         seed: int | None = None,
         population_size: int | None = None,
-        diagonal: bool = False,
+        diagonal: bool | None = None,
         beta: float = 5.0,
         smoothing: float = 0.0,
         extra_noise: float = 0.3,

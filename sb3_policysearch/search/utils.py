@@ -13,8 +13,12 @@ __all__ = [
     "check_thetas",
     "exponential_weights",
     "mixture_log_weights",
+    "returns_are_flat",
     "transform_returns",
 ]
+
+#: returns whose range is below this fraction of their largest magnitude are "all equal" (a flat generation)
+FLAT_RTOL = 1e-12
 
 ReturnTransform = Literal["none", "normalize", "rank"]
 
@@ -56,6 +60,20 @@ def check_returns(returns: np.ndarray, n: int) -> np.ndarray:
             "gymnasium TransformReward wrapper) before searching"
         )
     return arr
+
+
+def returns_are_flat(returns: np.ndarray, axis: int | None = None) -> bool:
+    """Whether a generation's returns are all equal, ``max R - min R <= FLAT_RTOL * max |R|``: they rank no candidate
+    above another, so the generation carries no information about where to search (scale-free: ``a R + b`` with
+    ``|b|`` not dwarfing the spread gives the same answer).
+
+    :param returns: returns ``(n,)``, or ``(n, T)`` with ``axis=0``: flat only if every column is.
+    :param axis: None for a vector; 0 to test each column of a matrix.
+    :return: True when flat.
+    """
+    r = np.asarray(returns, dtype=np.float64)
+    spread = np.max(r, axis=axis) - np.min(r, axis=axis)
+    return bool(np.all(spread <= FLAT_RTOL * np.max(np.abs(r), axis=axis)))
 
 
 def centered_ranks(returns: np.ndarray) -> np.ndarray:
