@@ -10,7 +10,6 @@ layers and elementwise activations over flattened observations, otherwise with
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,6 +21,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtr
 from torch import nn
 from torch.func import functional_call, vmap
 
+from sb3_policysearch.policies.actor_spec import ActorSpec
 from sb3_policysearch.policies.linear import LinearPolicy
 
 __all__ = ["ActorParameters", "ActorSpec", "BatchedActor", "NonFiniteActionError", "actor_spec"]
@@ -49,25 +49,6 @@ class NonFiniteActionError(ValueError):
             f"the actor produced NaN actions in VecEnv slots {slots[:10]}: their parameters or observations "
             "overflow the policy"
         )
-
-
-@dataclass
-class ActorSpec:
-    """Which modules of a policy form its deterministic actor, and how to run it.
-
-    :param modules: the modules whose parameters are searched.
-    :param forward: ``forward(policy, obs_tensor) -> outputs`` (Box: the action mean, Discrete: the logits).
-    :param extractor: the features extractor in front of ``chain`` (for the numpy fast path).
-    :param chain: the layers after the extractor, in order (for the numpy fast path).
-    :param numpy_features: a numpy version of a parameter-free feature map in front of ``chain`` (used by the
-        fast path instead of ``extractor``).
-    """
-
-    modules: list[nn.Module]
-    forward: Callable[[Any, Any], th.Tensor]
-    extractor: nn.Module | None = None
-    chain: list[nn.Module] | None = None
-    numpy_features: Callable[[Any], np.ndarray] | None = None
 
 
 def actor_spec(policy: BasePolicy) -> ActorSpec:

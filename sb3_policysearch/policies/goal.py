@@ -11,6 +11,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_policysearch.policies.actor_spec import ActorSpec
+
 __all__ = ["GoalErrorPolicy"]
 
 
@@ -100,9 +102,8 @@ class GoalErrorPolicy(BasePolicy):
     def episodic_actor(self) -> Any:
         """The actor for episodic search: ``action_net`` on the goal error (with a numpy fast path).
 
-        :return: an :class:`~sb3_policysearch.episodic.actor.ActorSpec`.
+        :return: an :class:`~sb3_policysearch.policies.actor_spec.ActorSpec`.
         """
-        from sb3_policysearch.episodic.actor import ActorSpec
 
         def numpy_features(obs: Any) -> np.ndarray:
             err = np.asarray(obs["desired_goal"], dtype=np.float32) - np.asarray(obs["achieved_goal"], dtype=np.float32)
