@@ -25,6 +25,7 @@ import shutil
 import tempfile
 import warnings
 import zipfile
+import zlib
 from typing import Any
 
 import numpy as np
@@ -37,6 +38,7 @@ from sb3_policysearch.common.safe_state import decode, encode
 
 __all__ = [
     "SAFE_WRAPPERS",
+    "WRAPPER_ARGUMENTS",
     "UnsafeCheckpointError",
     "env_name",
     "extract_metrics",
@@ -101,6 +103,8 @@ JSON_MAX_BYTES = 64 << 20
 #: members it may have
 METRICS_MAX_BYTES = 64 << 20
 METRICS_MAX_MEMBERS = 1_000
+#: the largest ``epsilon`` a ``vec_normalize.json`` may hold (added to the variance before dividing)
+VEC_NORMALIZE_MAX_EPSILON = 1e-2
 #: bounds of the integer settings of an rl-zoo config that size what is built (frame stacks, env copies)
 CONFIG_INT_RANGES = {"frame_stack": (0, 64), "n_envs": (1, 4096)}
 #: the keyword arguments of ``VecNormalize`` that a config's ``normalize`` may set, and their types
@@ -113,26 +117,47 @@ NORMALIZE_KWARGS: dict[str, type | tuple[type, ...]] = {
     "epsilon": (int, float),
     "norm_obs_keys": list,
 }
+
+
+_MAX_STACK = CONFIG_INT_RANGES["frame_stack"][1]
+#: the keyword arguments a downloaded config may pass to each of :data:`SAFE_WRAPPERS`, as (kind, low, high):
+#: integers that size a buffer (stacks, histories) are capped like ``frame_stack``; others bound time or image size
+WRAPPER_ARGUMENTS: dict[str, dict[str, tuple[str, Any, Any]]] = {
+    "gymnasium.wrappers.TimeLimit": {"max_episode_steps": ("int", 1, 10**8)},
+    "gymnasium.wrappers.ClipAction": {},
+    "gymnasium.wrappers.RescaleAction": {"min_action": ("bounds", 0, 4096), "max_action": ("bounds", 0, 4096)},
+    "gymnasium.wrappers.FlattenObservation": {},
+    "gymnasium.wrappers.FrameStackObservation": {
+        "stack_size": ("int", 1, _MAX_STACK),
+        "padding_type": ("choice", ("reset", "zero"), None),
+    },
+    "gymnasium.wrappers.GrayscaleObservation": {"keep_dim": ("bool", None, None)},
+    "gymnasium.wrappers.ResizeObservation": {"shape": ("size", 1, 1024)},
+    "stable_baselines3.common.atari_wrappers.AtariWrapper": {
+        "noop_max": ("int", 0, 10_000),
+        "frame_skip": ("int", 1, _MAX_STACK),
+        "screen_size": ("int", 1, 1024),
+        "terminal_on_life_loss": ("bool", None, None),
+        "clip_reward": ("bool", None, None),
+        "action_repeat_probability": ("float", 0.0, 1.0),
+    },
+    "rl_zoo3.wrappers.TimeFeatureWrapper": {"max_steps": ("int", 1, 10**8), "test_mode": ("bool", None, None)},
+    "rl_zoo3.wrappers.FrameSkip": {"skip": ("int", 1, _MAX_STACK)},
+    "rl_zoo3.wrappers.HistoryWrapper": {"horizon": ("int", 1, _MAX_STACK)},
+    "rl_zoo3.wrappers.DelayedRewardWrapper": {"delay": ("int", 1, 10**6)},
+    "stable_baselines3.common.vec_env.VecFrameStack": {
+        "n_stack": ("int", 1, _MAX_STACK),
+        "channels_order": ("choice", ("first", "last"), None),
+    },
+    "stable_baselines3.common.vec_env.VecTransposeImage": {"skip": ("bool", None, None)},
+}
+
 #: wrappers a downloaded config may name (rl_zoo3 imports and instantiates them with the config's arguments): ones
 #: that only transform observations, actions or time, and write no files
-SAFE_WRAPPERS = frozenset(
-    {
-        "gymnasium.wrappers.TimeLimit",
-        "gymnasium.wrappers.ClipAction",
-        "gymnasium.wrappers.RescaleAction",
-        "gymnasium.wrappers.FlattenObservation",
-        "gymnasium.wrappers.FrameStackObservation",
-        "gymnasium.wrappers.GrayscaleObservation",
-        "gymnasium.wrappers.ResizeObservation",
-        "stable_baselines3.common.atari_wrappers.AtariWrapper",
-        "rl_zoo3.wrappers.TimeFeatureWrapper",
-        "rl_zoo3.wrappers.FrameSkip",
-        "rl_zoo3.wrappers.HistoryWrapper",
-        "rl_zoo3.wrappers.DelayedRewardWrapper",
-        "stable_baselines3.common.vec_env.VecFrameStack",
-        "stable_baselines3.common.vec_env.VecTransposeImage",
-    }
-)
+SAFE_WRAPPERS = frozenset(WRAPPER_ARGUMENTS)
+#: keys of a config whose string values rl_zoo3 evaluates as python (``"dict(net_arch=[64])"``): read here as a dict
+#: of literals (by the parser of ``normalize`` strings), or refused
+LITERAL_DICT_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs")
 
 
 @functools.cache
@@ -243,6 +268,10 @@ def read_plain_yaml(path: str | pathlib.Path) -> Any:
         _expanded_size(node, YAML_MAX_NODES, str(path))
         return loader.construct_document(node)
     except yaml.constructor.ConstructorError as exc:
+        if exc.context is not None:  # a plain value YAML refuses to build, e.g. a base-60 integer of 1000 places
+            mark = exc.problem_mark or exc.context_mark
+            line = f" at line {mark.line + 1}" if mark is not None else ""
+            raise ValueError(f"{path} holds a value that cannot be read{line} ({exc.context}: {exc.problem})") from exc
         raise ValueError(f"{path} holds a python object ({exc.problem}); only plain YAML is read") from exc
     except RecursionError as exc:
         raise ValueError(f"{path} is nested too deeply to be an rl-zoo YAML file") from exc
@@ -258,7 +287,10 @@ def _literal_dict(text: str, where: str) -> dict[str, Any]:
     """``"dict(a=1, b=True)"`` (or a dict literal) as a dict, accepting literals only (nothing is evaluated)."""
     import ast
 
-    problem = f"{where} {text!r} is not a dict of literals (rl_zoo3 would evaluate it as python code)"
+    problem = (
+        f"{where} {text!r} is not a dict of literals (rl_zoo3 would evaluate it as python code); write plain "
+        "values, or pass --trust-remote-code if you trust the run"
+    )
     try:
         tree = ast.parse(text, mode="eval").body
         if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name) and tree.func.id == "dict" and not tree.args:
@@ -273,18 +305,73 @@ def _literal_dict(text: str, where: str) -> dict[str, Any]:
     raise ValueError(problem)
 
 
-def _check_names(value: Any, where: str) -> None:
-    items = value if isinstance(value, list) else [value]
-    for item in items:
-        names = list(item) if isinstance(item, dict) else [item]
-        for name in names:
-            if name not in SAFE_WRAPPERS:
-                raise ValueError(
-                    f"{where} names {name!r}, which is not one of the wrappers a downloaded config may use "
-                    f"({', '.join(sorted(SAFE_WRAPPERS))}); pass --trust-remote-code if you trust the run"
-                )
-        if isinstance(item, dict) and not all(isinstance(v, dict) or v is None for v in item.values()):
-            raise ValueError(f"{where}: the arguments of {list(item)} are not a mapping")
+def _check_wrapper_argument(name: str, key: str, value: Any, where: str) -> None:
+    """One keyword argument of a wrapper of :data:`SAFE_WRAPPERS`, against its :data:`WRAPPER_ARGUMENTS` entry."""
+    kind, low, high = WRAPPER_ARGUMENTS[name][key]
+    problem = f"{where}: {name} {key}={value!r}"
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"{problem} must be true or false")
+    elif kind == "int":
+        if not (isinstance(value, int) and not isinstance(value, bool) and low <= value <= high):
+            raise ValueError(f"{problem} must be an integer in [{low}, {high}]")
+    elif kind == "float":
+        if not (_number(value) and low <= value <= high):
+            raise ValueError(f"{problem} must be a finite number in [{low}, {high}]")
+    elif kind == "size":  # an image size: [height, width]
+        if not (
+            isinstance(value, list)
+            and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and low <= v <= high for v in value)
+        ):
+            raise ValueError(f"{problem} must be [height, width], integers in [{low}, {high}]")
+    elif kind == "bounds":  # a number, or one per action dimension
+        items = value if isinstance(value, list) else [value]
+        if not (items and len(items) <= high and all(_number(v) for v in items)):
+            raise ValueError(f"{problem} must be a finite number or a list of at most {high} of them")
+    elif value not in low:  # a choice among the strings of ``low``
+        raise ValueError(f"{problem} must be one of {list(low)}")
+
+
+def _wrapper_entry(item: Any, where: str) -> Any:
+    """One wrapper of a config's wrapper list, checked (name, arguments), as rl_zoo3 takes it: a name, or a
+    one-key mapping from the name to its keyword arguments (``name: null`` becomes the bare name)."""
+    if isinstance(item, dict):
+        if len(item) != 1:
+            raise ValueError(
+                f"{where}: {item!r} must map one wrapper name to its arguments (rl_zoo3 refuses {len(item)}); "
+                "list several wrappers as separate items"
+            )
+        ((name, kwargs),) = item.items()
+    elif isinstance(item, list):
+        raise ValueError(f"{where} holds a nested list {item!r}; rl_zoo3 takes a wrapper or a flat list of them")
+    else:
+        name, kwargs = item, None
+    if not isinstance(name, str) or name not in SAFE_WRAPPERS:
+        raise ValueError(
+            f"{where} names {name!r}, which is not one of the wrappers a downloaded config may use "
+            f"({', '.join(sorted(SAFE_WRAPPERS))}); pass --trust-remote-code if you trust the run"
+        )
+    if kwargs is None:
+        return name
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"{where}: the arguments of {name} are {kwargs!r}, not a mapping")
+    allowed = WRAPPER_ARGUMENTS[name]
+    for key, value in kwargs.items():
+        if key not in allowed:
+            raise ValueError(
+                f"{where}: {name} takes no argument {key!r} from a downloaded config (it takes {sorted(allowed)})"
+            )
+        _check_wrapper_argument(name, key, value, where)
+    return {name: dict(kwargs)}
+
+
+def _check_wrappers(value: Any, where: str) -> Any:
+    """A config's ``env_wrapper`` / ``vec_env_wrapper`` / ``callback``: a wrapper or a flat list of them, each
+    checked by :func:`_wrapper_entry`; returned as plain data."""
+    if isinstance(value, list):
+        return [_wrapper_entry(item, where) for item in value]
+    return _wrapper_entry(value, where)
 
 
 def _number(value: Any) -> bool:
@@ -337,7 +424,10 @@ def sanitize_config(config: Any, where: str = CONFIG_FILE) -> dict[str, Any]:
     would exhaust memory when the env is built, and return it as plain data.
 
     - ``normalize``: see :func:`normalize_kwargs` (returned as a bool or a dict);
-    - ``env_wrapper``, ``vec_env_wrapper``, ``callback``: names from :data:`SAFE_WRAPPERS` only;
+    - ``env_wrapper``, ``vec_env_wrapper``, ``callback``: names from :data:`SAFE_WRAPPERS` only, each with the
+      keyword arguments of :data:`WRAPPER_ARGUMENTS` in their ranges (``name: null`` becomes ``name``);
+    - ``policy_kwargs``, ``replay_buffer_kwargs``, ``monitor_kwargs``: a mapping; a string (which rl_zoo3 would
+      evaluate) is read as a ``dict(...)`` of literals and returned as a dict, or refused;
     - ``frame_stack``, ``n_envs``: integers in :data:`CONFIG_INT_RANGES`; ``n_timesteps``: a finite number > 0;
       ``policy``: a name; ``env_kwargs``: a mapping.
 
@@ -353,9 +443,15 @@ def sanitize_config(config: Any, where: str = CONFIG_FILE) -> dict[str, Any]:
     config = dict(config)
     if "normalize" in config:
         config["normalize"] = normalize_kwargs(config["normalize"], f"{where}: normalize")
+    for key in LITERAL_DICT_KEYS:
+        value = config.get(key)
+        if isinstance(value, str):
+            config[key] = _literal_dict(value, f"{where}: {key}")
+        elif value is not None and not isinstance(value, dict):
+            raise ValueError(f"{where}: {key}={value!r} must be a mapping of keyword arguments")
     for key in ("env_wrapper", "vec_env_wrapper", "callback"):
         if config.get(key) is not None:
-            _check_names(config[key], f"{where}: {key}")
+            config[key] = _check_wrappers(config[key], f"{where}: {key}")
     for key, (low, high) in CONFIG_INT_RANGES.items():
         value = config.get(key)
         if value is None or value is False:
@@ -416,10 +512,15 @@ def _check_rms(rms: Any, shape: tuple[int, ...], where: str) -> None:
 
     if not isinstance(rms, RunningMeanStd):
         raise ValueError(f"{where} is a {type(rms).__name__}, not running statistics (mean, var, count)")
+    extra = set(vars(rms)) - {"mean", "var", "count"}
+    if extra:
+        raise ValueError(f"{where} sets {sorted(extra)}; running statistics hold only mean, var and count")
     for field in ("mean", "var"):
         value = getattr(rms, field, None)
-        if not (isinstance(value, (np.ndarray, np.number)) and np.issubdtype(value.dtype, np.number)):
-            raise ValueError(f"{where}.{field} is not a numeric array")
+        if not (isinstance(value, (np.ndarray, np.floating)) and np.issubdtype(value.dtype, np.floating)):
+            kind = getattr(getattr(value, "dtype", None), "name", type(value).__name__)
+            raise ValueError(f"{where}.{field} is not an array of real floats ({kind})")
+        setattr(rms, field, np.asarray(value, dtype=np.float64))  # native float64, as RunningMeanStd keeps them
         if value.shape != shape:
             raise ValueError(f"{where}.{field} has shape {value.shape}; the env's observations have shape {shape}")
         if not np.all(np.isfinite(value)):
@@ -439,16 +540,24 @@ def _check_vec_normalize_state(state: Any, venv: VecEnv, where: str) -> None:
     missing = {"obs_rms", "ret_rms", "clip_obs", "clip_reward", "norm_obs", "gamma", "epsilon"} - set(state)
     if missing:
         raise ValueError(f"{where}: state lacks {sorted(missing)}")
-    if not isinstance(state["norm_obs"], bool):
-        raise ValueError(f"{where}: state.norm_obs={state['norm_obs']!r} is not true/false")
+    for key in ("norm_obs", "norm_reward"):
+        if not isinstance(state.get(key, False), bool):
+            raise ValueError(f"{where}: state.{key}={state[key]!r} is not true/false")
     for key in ("clip_obs", "clip_reward", "epsilon"):
         if not (_number(state[key]) and state[key] > 0):
             raise ValueError(f"{where}: state.{key}={state[key]!r} must be a finite number > 0")
+    if state["epsilon"] > VEC_NORMALIZE_MAX_EPSILON:
+        raise ValueError(
+            f"{where}: state.epsilon={state['epsilon']!r} must be in (0, {VEC_NORMALIZE_MAX_EPSILON}] (it is added to "
+            "the variance: a large one flattens every observation to 0; VecNormalize's default is 1e-8)"
+        )
     if not (_number(state["gamma"]) and 0 <= state["gamma"] <= 1):
         raise ValueError(f"{where}: state.gamma={state['gamma']!r} must be in [0, 1]")
     _check_rms(state["ret_rms"], (), f"{where}: state.ret_rms")
     space = venv.observation_space
     keys = state.get("norm_obs_keys")
+    if keys is not None and not (isinstance(keys, list) and all(isinstance(k, str) for k in keys)):
+        raise ValueError(f"{where}: state.norm_obs_keys={keys!r} must be null or a list of observation keys")
     if isinstance(space, spaces.Dict):
         if not (isinstance(keys, list) and all(isinstance(k, str) for k in keys)):
             raise ValueError(f"{where}: state.norm_obs_keys={keys!r} must list the keys of the env's Dict observations")
@@ -477,7 +586,7 @@ def _vec_normalize(document: Any, venv: VecEnv, where: str, training: bool = Fal
         venv,
         training=training,
         norm_obs=state["norm_obs"],
-        norm_reward=bool(norm_reward) if training else False,
+        norm_reward=norm_reward if training else False,
         clip_obs=float(state["clip_obs"]),
         clip_reward=float(state["clip_reward"]),
         gamma=float(state["gamma"]),
@@ -527,12 +636,15 @@ def extract_metrics(archive_path: str | pathlib.Path, folder: str | pathlib.Path
         for info in members:
             target = folder / info.filename
             left = info.file_size
-            with archive.open(info) as source, open(target, "wb") as out:
-                while chunk := source.read(min(1 << 20, left + 1)):
-                    left -= len(chunk)
-                    if left < 0:
-                        raise ValueError(f"{archive_path}: {info.filename} unpacks beyond its declared size")
-                    out.write(chunk)
+            try:
+                with archive.open(info) as source, open(target, "wb") as out:
+                    while chunk := source.read(min(1 << 20, left + 1)):
+                        left -= len(chunk)
+                        if left < 0:
+                            raise ValueError(f"{archive_path}: {info.filename} unpacks beyond its declared size")
+                        out.write(chunk)
+            except (zipfile.BadZipFile, zlib.error, EOFError) as exc:  # a CRC that fails, a truncated stream
+                raise ValueError(f"{archive_path}: {info.filename} is corrupt or lies about its size ({exc})") from exc
             written.append(target)
     return written
 

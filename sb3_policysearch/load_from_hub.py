@@ -5,9 +5,11 @@
 
 Unlike ``rl_zoo3.load_from_hub``, nothing is copied as downloaded: the model must load with
 :func:`sb3_policysearch.hub.load_checkpoint` (no unpickling), ``config.yml`` / ``args.yml`` / ``env_kwargs.yml``
-are read as plain, size-capped YAML, checked (:func:`sb3_policysearch.hub.sanitize_config`: ``normalize`` strings,
-which rl_zoo3 ``eval``s, must be a ``dict(...)`` of literals, wrappers must come from known packages,
-``frame_stack`` and ``n_envs`` must be small integers) and written anew; the normalisation statistics are
+are read as plain, size-capped YAML, checked (:func:`sb3_policysearch.hub.sanitize_config`: ``normalize``,
+``policy_kwargs``, ``replay_buffer_kwargs`` and ``monitor_kwargs`` strings, which rl_zoo3 ``eval``s, must be a
+``dict(...)`` of literals and are written as plain mappings; wrappers must be known ones with known arguments in
+range (:data:`sb3_policysearch.hub.WRAPPER_ARGUMENTS`); ``frame_stack`` and ``n_envs`` must be small integers) and
+written anew; the normalisation statistics are
 checked against the env and written as ``vec_normalize.json`` (and as the ``vecnormalize.pkl`` that rl_zoo3's own
 enjoy reads); ``train_eval_metrics.zip`` is unpacked only within declared, capped sizes.
 ``repo`` may be a local folder (``-orga`` then names its parent), and ``HF_HUB_OFFLINE=1`` reads the local cache.

@@ -223,10 +223,14 @@ def test_enjoy_applies_the_json_statistics_and_refuses_garbage(cem_run, tmp_path
     "field, value, error",
     [
         ("mean", np.zeros(1), r"state.obs_rms.mean has shape \(1,\); the env's observations have shape \(4,\)"),
-        ("var", np.full(4, -1.0), r"state.obs_rms.var holds variances <= 0"),
-        ("var", np.full(4, np.nan), r"state.obs_rms.var holds non-finite values"),
+        ("var", np.full(4, -1.0), r"obs_rms.*var.* holds (variances <= 0|\[-1)"),
+        ("var", np.full(4, np.nan), r"obs_rms.*var.* holds (non-finite values|\[nan)"),
         ("clip_obs", -5.0, r"state.clip_obs=-5.0 must be a finite number > 0"),
         ("epsilon", float("inf"), r"state.epsilon=inf must be a finite number > 0"),
+        ("mean", np.array([1e6j, 0, 0, 0]), r"obs_rms.*mean.*complex128"),
+        ("var", np.ones(4, dtype=np.uint64), r"state.obs_rms.var is not an array of real floats \(uint64\)"),
+        ("norm_reward", "yes", r"state.norm_reward='yes' is not true/false"),
+        ("epsilon", 1e308, r"state.epsilon=1e\+308 must be in \(0, 0.01\]"),  # would flatten every observation
     ],
 )
 def test_vec_normalize_json_is_checked_against_the_env(field, value, error, tmp_path):
@@ -307,11 +311,105 @@ def test_load_from_hub_refuses_yaml_bombs(config, error, honest_repo, tmp_path):
     assert not (tmp_path / "logs" / "cem").exists() or not any((tmp_path / "logs" / "cem").iterdir())
 
 
+HISTORY = "rl_zoo3.wrappers.HistoryWrapper"
+
+
+@pytest.mark.parametrize(
+    "config, error",
+    [
+        (
+            f"env_wrapper:\n  - {HISTORY}:\n      horizon: 20000000\n",
+            "horizon=20000000 must be an integer in \\[1, 64\\]",
+        ),
+        (
+            "env_wrapper: [{gymnasium.wrappers.FrameStackObservation: {stack_size: 1000000000}}]\n",
+            r"stack_size=1000000000 must be an integer in \[1, 64\]",
+        ),
+        (
+            "vec_env_wrapper: [{stable_baselines3.common.vec_env.VecFrameStack: {n_stack: 1.0e+9}}]\n",
+            r"n_stack=1000000000.0 must be an integer",
+        ),
+        (f"env_wrapper: [{{{HISTORY}: {{horizon: 2, env: 1}}}}]\n", "takes no argument 'env'"),
+        (f"env_wrapper: [{{{HISTORY}: null, rl_zoo3.wrappers.FrameSkip: null}}]\n", "must map one wrapper name"),
+        (f"env_wrapper: [[{HISTORY}]]\n", "nested list"),
+        ("policy_kwargs: \"dict(net_arch=__import__('os').getpid())\"\n", "policy_kwargs .* is not a dict of literals"),
+        ("replay_buffer_kwargs: \"__import__('os')\"\n", "replay_buffer_kwargs .* is not a dict of literals"),
+        ("monitor_kwargs: [1]\n", r"monitor_kwargs=\[1\] must be a mapping"),
+        ("n_timesteps: 1" + ":1" * 1000 + "\n", "holds a value that cannot be read at line 2 .*sexagesimal"),
+    ],
+    ids=[
+        "history-horizon",
+        "frame-stack-observation",
+        "vec-frame-stack-float",
+        "unknown-argument",
+        "two-wrappers-one-item",
+        "nested-list",
+        "policy-kwargs-code",
+        "replay-buffer-kwargs-code",
+        "monitor-kwargs-list",
+        "base-60",
+    ],
+)
+def test_load_from_hub_checks_wrapper_arguments_and_evaluated_strings(config, error, honest_repo, tmp_path):
+    organization = _repo(tmp_path, honest_repo, **{"config.yml": "policy: LinearPolicy\n" + config})
+    with pytest.raises(ValueError, match=error) as info:
+        download("cem", ENV, organization, str(tmp_path / "logs"))
+    assert "config.yml" in str(info.value) and "python object" not in str(info.value)
+    assert not (tmp_path / "logs" / "cem").exists() or not any((tmp_path / "logs" / "cem").iterdir())
+
+
+def test_load_from_hub_writes_literal_strings_and_null_arguments_as_plain_data(honest_repo, tmp_path):
+    config = (
+        "policy: LinearPolicy\npolicy_kwargs: 'dict(net_arch=[], log_std_init=-1.5)'\n"
+        "env_wrapper: [{gymnasium.wrappers.ClipAction: null},\n"
+        "              {gymnasium.wrappers.TimeLimit: {max_episode_steps: 50}}]\n"
+    )
+    run = download("cem", ENV, _repo(tmp_path, honest_repo, **{"config.yml": config}), str(tmp_path / "logs"))
+    written = yaml.safe_load((run / ENV / "config.yml").read_text())  # what rl_zoo3's train / enjoy read
+    assert written["policy_kwargs"] == {"net_arch": [], "log_std_init": -1.5}  # a dict: nothing left to evaluate
+    assert written["env_wrapper"] == [
+        "gymnasium.wrappers.ClipAction",
+        {"gymnasium.wrappers.TimeLimit": {"max_episode_steps": 50}},
+    ]
+    assert "Episode Reward" in _enjoy(tmp_path / "logs")  # rl_zoo3 would call ClipAction(env, **None)
+
+
+def test_enjoy_refuses_a_wrapper_argument_bomb_in_a_log_folder(cem_run, tmp_path):
+    logs, params = _copy_run(cem_run, tmp_path)
+    config = OrderedDict([("policy", "LinearPolicy"), ("env_wrapper", [{HISTORY: {"horizon": 10_000_000}}])])
+    (params / "config.yml").write_text(yaml.dump(config))  # as rl_zoo3's train writes it
+    with pytest.raises(ValueError, match="horizon=10000000 must be an integer") as info:
+        _enjoy(logs)
+    assert str(params) in str(info.value)
+
+
+def test_enjoy_refuses_a_model_whose_spaces_do_not_fit_the_env(cem_run, tmp_path):
+    logs, params = _copy_run(cem_run, tmp_path)
+    (params / "config.yml").write_text("policy: LinearPolicy\nframe_stack: 2\n")  # 8 observations, the model takes 4
+    with pytest.raises(ValueError, match=r"does not fit the env built from --env and .*observation space is Box"):
+        _enjoy(logs)
+
+
 def test_enjoy_refuses_a_frame_stack_bomb_in_a_log_folder(cem_run, tmp_path):
     logs, params = _copy_run(cem_run, tmp_path)
     (params / "config.yml").write_text("policy: LinearPolicy\nframe_stack: 1000000000\n")
     with pytest.raises(ValueError, match="frame_stack=1000000000"):
         _enjoy(logs)
+
+
+def test_load_from_hub_refuses_a_metrics_member_that_understates_its_size(honest_repo, tmp_path):
+    import struct
+
+    archive = io.BytesIO()
+    with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zipped:
+        zipped.writestr("0.monitor.csv", b"0" * 100_000)
+    raw = bytearray(archive.getvalue())
+    struct.pack_into("<I", raw, 22, 10)  # the uncompressed size: in the local header and the central directory
+    struct.pack_into("<I", raw, raw.rfind(b"PK\x01\x02") + 24, 10)
+    organization = _repo(tmp_path, honest_repo, train_eval_metrics_zip=bytes(raw))
+    with pytest.raises(ValueError, match=r"0\.monitor\.csv is corrupt or lies about its size") as info:
+        download("cem", ENV, organization, str(tmp_path / "logs"))
+    assert "train_eval_metrics.zip" in str(info.value)
 
 
 def test_load_from_hub_checks_the_metrics_sizes_before_unpacking(honest_repo, tmp_path):

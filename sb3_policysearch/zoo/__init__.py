@@ -456,6 +456,42 @@ def _play_env(
     return env
 
 
+def _space_layout(space: Any) -> Any:
+    """What of a space a policy's tensors depend on: its kind, shape, discrete sizes and Dict/Tuple members (not
+    the bounds, which wrappers such as ``ClipAction`` change without changing what the policy computes)."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Dict):
+        return ("Dict", tuple((key, _space_layout(sub)) for key, sub in space.spaces.items()))
+    if isinstance(space, spaces.Tuple):
+        return ("Tuple", tuple(_space_layout(sub) for sub in space.spaces))
+    sizes = getattr(space, "n", None), getattr(space, "nvec", None)
+    return (type(space).__name__, tuple(space.shape or ()), str(sizes))
+
+
+def _check_spaces(model: BaseAlgorithm, env: Any, model_path: str, params: pathlib.Path) -> None:
+    """Refuse a model whose observations or actions do not fit the env built for it (a numpy broadcast error at
+    the first step otherwise); the env is wrapped as SB3's ``load(env=...)`` would (images transposed).
+
+    :param model: the loaded model.
+    :param env: the env built from the run's settings.
+    :param model_path: the model file, for the message.
+    :param params: the run's settings folder, for the message.
+    :raises ValueError: naming the model, the settings folder and the two spaces.
+    """
+    wrapped = type(model)._wrap_env(env, verbose=0)
+    for what, ours, theirs in (
+        ("observation", model.observation_space, wrapped.observation_space),
+        ("action", model.action_space, wrapped.action_space),
+    ):
+        if _space_layout(ours) != _space_layout(theirs):
+            raise ValueError(
+                f"{model_path} does not fit the env built from --env and {params}: the model's {what} space is "
+                f"{ours}, the env's is {theirs}; play it on the env it was trained on (--env, --env-kwargs and the "
+                "run's config.yml / args.yml)"
+            )
+
+
 def _load_run(args: argparse.Namespace, video: bool) -> tuple[BaseAlgorithm, Any, str, str, bool]:
     """Find, check and load a run of a log folder: (model, env, video name prefix, run folder, deterministic)."""
     from rl_zoo3.exp_manager import ExperimentManager
@@ -500,6 +536,7 @@ def _load_run(args: argparse.Namespace, video: bool) -> tuple[BaseAlgorithm, Any
         custom_objects={"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0},
         **kwargs,
     )
+    _check_spaces(model, env, model_path, params)
     image_like = ExperimentManager.is_atari(args.env.gym_id) or ExperimentManager.is_minigrid(args.env.gym_id)
     deterministic = not (args.stochastic or (image_like and not args.deterministic))
     return model, env, prefix, log_path, deterministic
