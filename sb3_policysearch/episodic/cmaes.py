@@ -22,7 +22,9 @@ class CMAES(EpisodicAlgorithm):
     :param sigma: initial step size.
     :param population_size: ``lambda`` (default ``4 + floor(3 ln d)``, rounded up to a multiple of the env slots).
     :param active: active covariance update (negative weights for the worse half).
-    :param separable: diagonal covariance (sep-CMA-ES), for large policies.
+    :param separable: diagonal covariance (sep-CMA-ES), for large policies; None (default): diagonal above
+        :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` (500) parameters, with a notice (a full
+        covariance costs ``O(d^3)`` per generation). The resolved form is saved with the model.
     :param restarts: IPOP restarts with a doubled population when CMA-ES's termination criteria fire.
     :param init_policy: an SB3 policy or algorithm to start from.
     :param device: torch device.
@@ -39,7 +41,7 @@ class CMAES(EpisodicAlgorithm):
         sigma: float = 0.5,
         population_size: int | None = None,
         active: bool = True,
-        separable: bool = False,
+        separable: bool | None = None,
         restarts: bool = False,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
@@ -76,7 +78,9 @@ class TRCMAES(EpisodicAlgorithm):
         step on a typical path).
     :param bound_scale: multiplier of the default bounds (4; 1 for noisy returns).
     :param active: active covariance update (negative weights for the worse half).
-    :param separable: diagonal covariance, for large policies.
+    :param separable: diagonal covariance, for large policies; None (default): diagonal above
+        :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` (500) parameters, with a notice. The
+        resolved form is saved with the model.
     :param restarts: IPOP restarts with a doubled population when CMA-ES's termination criteria fire.
     :param init_policy: an SB3 policy or algorithm to start from.
     :param device: torch device.
@@ -97,7 +101,7 @@ class TRCMAES(EpisodicAlgorithm):
         epsilon_sigma: float | None = None,
         bound_scale: float = 4.0,
         active: bool = True,
-        separable: bool = False,
+        separable: bool | None = None,
         restarts: bool = False,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",

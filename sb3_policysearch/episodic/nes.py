@@ -23,8 +23,12 @@ class XNES(EpisodicAlgorithm):
     :param sigma: initial step size.
     :param population_size: candidates per generation.
     :param eta_mu: mean learning rate.
-    :param eta_sigma: step-size learning rate (None: ``3 (3 + ln d) / (5 d sqrt(d))``).
+    :param eta_sigma: step-size learning rate (None: ``3 (3 + ln d) / (5 d sqrt(d))``; diagonal:
+        ``(3 + ln d) / (5 sqrt(d))``).
     :param eta_b: shape learning rate (None: as ``eta_sigma``).
+    :param diagonal: diagonal shape ``B`` (SNES's update in xNES's parametrisation), for large policies; None
+        (default): diagonal above :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` (500) parameters,
+        with a notice (a full ``B`` costs ``O(d^3)`` per generation). The resolved form is saved with the model.
     :param init_policy: an SB3 policy or algorithm to start from.
     :param device: torch device.
     :param _init_setup_model: build the model at construction.
@@ -42,6 +46,7 @@ class XNES(EpisodicAlgorithm):
         eta_mu: float = 1.0,
         eta_sigma: float | None = None,
         eta_b: float | None = None,
+        diagonal: bool | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
@@ -53,7 +58,7 @@ class XNES(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(eta_mu=eta_mu, eta_sigma=eta_sigma, eta_b=eta_b),
+            search_kwargs=dict(eta_mu=eta_mu, eta_sigma=eta_sigma, eta_b=eta_b, diagonal=diagonal),
             device=device,
             _init_setup_model=_init_setup_model,
             **kwargs,

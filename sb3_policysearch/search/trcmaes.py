@@ -31,6 +31,10 @@ constants are CMA-ES's (:class:`~sb3_policysearch.search.cmaes.CMAESOptimizer`).
 selection: a shape or step-size step of typical size passes at about twice CMA-ES's rate (the mean's rate is at
 most CMA-ES's ``c_m = 1``), a large one (strong selection, a jump of a
 discontinuous objective) is shortened. ``bound_scale=1`` suits noisy objectives (see ``docs/algorithms/cmaes.md``).
+
+Returns that say nothing are handled as in CMA-ES (:mod:`sb3_policysearch.search.cmaes`): a generation of equal
+returns changes nothing, ties share their rank weights, and the condition of ``C`` and the standard deviations
+stay inside the bounds of :class:`~sb3_policysearch.search.base.StepSizeControl`.
 """
 
 from __future__ import annotations
@@ -82,7 +86,7 @@ class TRCMAESOptimizer(CMAESOptimizer):
     :param seed: random seed.
     :param population_size: ``lambda`` (default ``4 + floor(3 ln n)``).
     :param active: active (negative) weights in the covariance target.
-    :param separable: diagonal ``C``.
+    :param separable: diagonal ``C``; ``None``: diagonal above ``FULL_COVARIANCE_MAX_DIM`` dimensions.
     :param restarts: IPOP restarts (see :class:`CMAESOptimizer`).
     :param epsilon_mean: KL bound of the mean step (default ``bound_scale * n / (2 mu_eff)``, the KL of CMA-ES's
         mean step ``c_m = 1`` under random selection).
@@ -112,7 +116,7 @@ class TRCMAESOptimizer(CMAESOptimizer):
         seed: int | None = None,
         population_size: int | None = None,
         active: bool = True,
-        separable: bool = False,
+        separable: bool | None = None,
         restarts: bool = False,
         epsilon_mean: float | None = None,
         epsilon_cov: float | None = None,
@@ -156,19 +160,8 @@ class TRCMAESOptimizer(CMAESOptimizer):
         self.epsilon_sigma = float(user_sigma) if user_sigma is not None else default_sigma
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
-        if thetas.shape[0] != self.population_size:
-            raise ValueError(
-                f"trust-region CMA-ES needs the whole population of {self.population_size} candidates per tell(), "
-                f"got {thetas.shape[0]}"
-            )
         n, mean, sigma = self.dim, self.dist.mean, self.sigma
-        order = np.argsort(-returns, kind="stable")
-        horizon = 10 + int(np.ceil(30 * n / self.population_size))
-        self.return_history = [*self.return_history, (float(returns.max()), float(returns.min()))][-horizon:]
-        y = (thetas[order] - mean) / sigma
-        w = self.weights
-        mu = int(np.sum(w > 0))
-        y_w = w[:mu] @ y[:mu]
+        y, w, y_w, mu_eff = self._selection(thetas, returns)
         inv_sqrt, _ = self._inv_sqrt()
         z_w = inv_sqrt * y_w if self.separable else inv_sqrt @ y_w
 
@@ -178,22 +171,23 @@ class TRCMAESOptimizer(CMAESOptimizer):
         kl_mean = 0.5 * t_mean**2 * step_norm2
 
         # the paths see the selection's step y_w, not the bounded one (as CMA-ES with c_m < 1, tutorial eq. 43)
-        norm_ps, h_sigma = self._update_paths(y_w, z_w)
-        w_circ = self._rank_mu_weights(y, inv_sqrt)
+        norm_ps, h_sigma = self._update_paths(y_w, z_w, mu_eff)
+        w_circ = self._rank_mu_weights(y, inv_sqrt, w)
         delta_h = (1.0 - h_sigma) * self.c_c * (2.0 - self.c_c)
         rate = self.c_1 + self.c_mu
+        w_sum = float(np.sum(self.weights))
         # shape target C + G: CMA-ES's eq. 47 is C + (c_1 + c_mu) G
         if self.separable:
             g_step = (
                 self.c_1 * (self.path_c**2 - (1.0 - delta_h) * self.c_diag)
-                + self.c_mu * (w_circ @ (y**2) - float(np.sum(w)) * self.c_diag)
+                + self.c_mu * (w_circ @ (y**2) - w_sum * self.c_diag)
             ) / rate
             g_white = g_step / self.c_diag
         else:
             rank_mu = (y * w_circ[:, None]).T @ y
             g_step = (
                 self.c_1 * (np.outer(self.path_c, self.path_c) - (1.0 - delta_h) * self.c_diag)
-                + self.c_mu * (rank_mu - float(np.sum(w)) * self.c_diag)
+                + self.c_mu * (rank_mu - w_sum * self.c_diag)
             ) / rate
             g_step = 0.5 * (g_step + g_step.T)
             g_white = np.linalg.eigvalsh(inv_sqrt @ g_step @ inv_sqrt)
@@ -201,7 +195,6 @@ class TRCMAESOptimizer(CMAESOptimizer):
         t_cov_max = 1.0 if g_min > -1.0 else 0.999 / -g_min  # I + t G_w stays positive definite
         t_cov = moment_kl_step(lambda t: shape_kl(g_white, t), self.epsilon_cov, t_cov_max)
         kl_cov = shape_kl(g_white, t_cov)
-        new_c = self.c_diag + t_cov * g_step
 
         # step size: the path's ML variance factor s = |p_sigma|^2 / n on the Wilson-Hilferty scale
         log_s = 3.0 * ((norm_ps**2 / n) ** (1.0 / 3.0) - (1.0 - 2.0 / (9.0 * n)))
@@ -209,21 +202,13 @@ class TRCMAESOptimizer(CMAESOptimizer):
         ratio = float(np.exp(t_sigma * log_s))
         kl_sigma = scale_kl(n, t_sigma * log_s)
 
-        new_eig = self._decompose(new_c) if np.all(np.isfinite(new_c)) else None
-        if new_eig is None or not (new_eig[1].min() > 0 and new_eig[1].max() < 1e16 * new_eig[1].min()):
-            new_c, t_cov, kl_cov = self.c_diag, 0.0, 0.0  # keep C symmetric positive definite and invertible
-            new_eig = self._inv_sqrt()
-        self.c_diag, self._eig = new_c, new_eig
+        # C stays symmetric positive definite with its condition held at max_condition (CMAESOptimizer._set_shape)
+        self._set_shape(self.c_diag + t_cov * g_step)
         self.sigma = sigma * float(np.sqrt(ratio))
         self.dist.mean = mean + t_mean * sigma * y_w
         self._sync_dist()
         _, eigvals = self._inv_sqrt()
-        restarted = 0.0
-        if self.restarts and self.stop():
-            self._restart()
-            restarted = 1.0
         return {
-            "restarted": restarted,
             "sigma": self.sigma,
             "h_sigma": h_sigma,
             "path_sigma_ratio": norm_ps / self.chi_n,
