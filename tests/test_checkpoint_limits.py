@@ -13,9 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from stable_baselines3 import PPO
+from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_policysearch import CEM, TRPO
 from sb3_policysearch.common import checkpoint
@@ -33,6 +35,7 @@ def zips(tmp_path_factory) -> dict[str, Path]:
     TRPO("MlpPolicy", "CartPole-v1", n_steps=64, seed=0).save(folder / "trpo.zip")
     CEM("LinearPolicy", "Pendulum-v1", seed=0, n_envs=2).save(folder / "cem.zip")
     PPO("MlpPolicy", "CartPole-v1", n_steps=64, seed=0).save(folder / "ppo.zip")
+    A2C("MlpPolicy", "CartPole-v1", n_steps=8, seed=0).save(folder / "a2c.zip")
     return {p.stem: p for p in folder.iterdir()}
 
 
@@ -302,3 +305,161 @@ def test_fuzzed_sb3_data_entries_give_value_errors_only(zips, tmp_path, data):
         load_checkpoint(crafted, algo="ppo")
     except ValueError:
         pass
+
+
+# ------------------------------------------------------------------------------- issue 12: second review's findings
+class _CountingName(str):
+    """A value's name that counts how often it is formatted into a path."""
+
+    formatted = 0
+
+    def __format__(self, spec: str) -> str:
+        type(self).formatted += 1
+        return super().__format__(spec)
+
+
+def test_decoding_does_not_format_a_path_per_element():
+    # the decoder built f"{where}[{i}]" for every list element: with an attribute named "A" * 2M and 2M zeros,
+    # O(len(name) * len(list)) time (> 120 s from a 17 KB zip); now the path is formatted only to name an error
+    _CountingName.formatted = 0
+    assert decode({"A" * 1000: [0] * 1000}, _CountingName("attributes")) == {"A" * 1000: [0] * 1000}
+    assert _CountingName.formatted == 0
+    with pytest.raises(ValueError, match=r"^attributes\['ab'\]\[1\]\[0\]\.low has no 'dtype' field"):
+        decode({"ab": [0, {"__t__": "tuple", "items": [{"__t__": "Box", "low": {}}]}]}, "attributes")
+
+
+def _optimizer_state(path: Path) -> dict:
+    """The Adam state of the zip's policy, with the state of parameter 0 as after a training step."""
+    with zipfile.ZipFile(path) as archive:
+        state = th.load(io.BytesIO(archive.read("policy.optimizer.pth")), weights_only=True)
+        first = next(iter(th.load(io.BytesIO(archive.read("policy.pth")), weights_only=True).values()))
+    state["state"][0] = {"step": th.tensor(1.0), "exp_avg": th.zeros_like(first), "exp_avg_sq": th.zeros_like(first)}
+    return state
+
+
+def _with_optimizer_state(source: Path, target: Path, state: dict) -> Path:
+    buffer = io.BytesIO()
+    th.save(state, buffer)
+    return _with_entry(source, target, "policy.optimizer.pth", buffer.getvalue())
+
+
+def test_optimizer_state_that_is_not_one_is_refused(zips, tmp_path):
+    # one uint8 tensor referenced N times in Adam's state: torch's load_state_dict cast each reference (116 KB zip,
+    # 1.9 GiB, no error); a list, or a tensor shaped unlike its parameter, is not an optimizer's state
+    state = _optimizer_state(zips["ppo"])
+    state["state"][0]["junk"] = [th.zeros(1024, dtype=th.uint8)] * 10
+    crafted = _with_optimizer_state(zips["ppo"], tmp_path / "junk.zip", state)
+    with pytest.raises(ValueError, match=r"'policy.optimizer.pth': parameter 0's 'junk' is a list, not a tensor"):
+        load_checkpoint(crafted, algo="ppo")
+    state = _optimizer_state(zips["ppo"])
+    state["state"][0]["exp_avg"] = th.zeros(1024, dtype=th.uint8)
+    crafted = _with_optimizer_state(zips["ppo"], tmp_path / "shape.zip", state)
+    with pytest.raises(ValueError, match=r"parameter 0's 'exp_avg' has shape \(1024,\)"):
+        load_checkpoint(crafted, algo="ppo")
+
+
+def test_optimizer_state_shared_references_count_against_the_weights_cap(zips, tmp_path):
+    state = _optimizer_state(zips["ppo"])
+    shared = state["state"][0]["exp_avg"]  # parameter-shaped: 2000 references are 2000 casts
+    state["state"][0].update({f"x{i}": shared for i in range(2000)})
+    crafted = _with_optimizer_state(zips["ppo"], tmp_path / "shared.zip", state)
+    assert 2000 * shared.numel() * 4 > MiB > crafted.stat().st_size
+    with pytest.raises(CheckpointTooLargeError, match=r"'policy.optimizer.pth' expands to \d+ bytes"):
+        load_checkpoint(crafted, algo="ppo", max_entry_bytes=MiB)
+    load_checkpoint(zips["ppo"], algo="ppo", max_entry_bytes=MiB)  # the honest file fits the same cap
+
+
+def test_an_object_type_does_not_make_the_loader_import_its_module(monkeypatch):
+    # "rl_zoo3.utils:SimpleLinearSchedule" in a file imported rl_zoo3 (240 modules); it is now rebuilt as SB3's
+    # LinearSchedule, the same schedule, unless rl_zoo3 is already imported
+    for name in [m for m in sys.modules if m == "rl_zoo3" or m.startswith("rl_zoo3.")]:
+        monkeypatch.delitem(sys.modules, name)
+    before = set(sys.modules)
+    blob = {"__t__": "object", "type": "rl_zoo3.utils:SimpleLinearSchedule", "attributes": {"initial_value": 0.5}}
+    schedule = decode(blob)
+    assert set(sys.modules) == before
+    assert isinstance(schedule, LinearSchedule)
+    assert [schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([0.5, 0.25, 0.0], abs=1e-15)
+    with pytest.raises(ValueError, match="one number 'initial_value'"):
+        decode({**blob, "attributes": {"initial_value": "x"}})
+
+
+@pytest.mark.parametrize("saved, algo", [("a2c", "ppo"), ("ppo", "a2c")])
+def test_another_algorithms_sb3_zip_is_refused(zips, saved, algo):
+    # an A2C zip loaded as PPO without a warning (A2C's RMSprop kept, PPO's clip_range invented)
+    with pytest.raises(ValueError, match=rf"cannot be loaded as {algo.upper()}"):
+        load_checkpoint(zips[saved], algo=algo)
+
+
+def _moments(document: dict) -> dict:
+    return document["attributes"]["obs_normalizer"]["attributes"]["moments"]["items"][0][1]["attributes"]
+
+
+@pytest.mark.parametrize(
+    "key, value", [("var", [-1.0, 1.0, 1.0]), ("var", [np.nan] * 3), ("mean", [np.nan] * 3), ("count", -1.0)]
+)
+def test_corrupted_running_statistics_are_refused(zips, tmp_path, key, value):
+    # a NaN or negative variance loaded silently and made every action NaN
+    document = _json(zips["cem"], STATE_ENTRY)
+    _moments(document)[key] = encode(np.array(value))
+    crafted = _with_entry(zips["cem"], tmp_path / "stats.zip", STATE_ENTRY, document)
+    with pytest.raises(ValueError, match=rf"obs_normalizer.*_Moments's '{key}' holds .*running statistics are finite"):
+        load_checkpoint(crafted)
+
+
+def test_running_statistics_of_another_type_are_refused(zips, tmp_path):
+    # a str clip loaded and raised TypeError in predict
+    document = _json(zips["cem"], STATE_ENTRY)
+    document["attributes"]["obs_normalizer"]["attributes"]["clip"] = "x"
+    crafted = _with_entry(zips["cem"], tmp_path / "clip.zip", STATE_ENTRY, document)
+    with pytest.raises(ValueError, match=r"obs_normalizer.*ObsNormalizer's 'clip' is str 'x', not a real number"):
+        load_checkpoint(crafted)
+
+
+def _with_weights(source: Path, target: Path, change) -> Path:
+    with zipfile.ZipFile(source) as archive:
+        weights = th.load(io.BytesIO(archive.read("policy.pth")), weights_only=True)
+    change(weights)
+    buffer = io.BytesIO()
+    th.save(weights, buffer)
+    return _with_entry(source, target, "policy.pth", buffer.getvalue())
+
+
+def test_non_finite_and_sparse_weights_are_refused(zips, tmp_path):
+    name = next(iter(th.load(io.BytesIO(zipfile.ZipFile(zips["cem"]).read("policy.pth")), weights_only=True)))
+
+    def nan(weights: dict) -> None:
+        weights[name] = th.full_like(weights[name], float("nan"))
+
+    def sparse(weights: dict) -> None:  # raised NotImplementedError (a sparse tensor has no strides)
+        weights[name] = weights[name].to_sparse()
+
+    with pytest.raises(ValueError, match=rf"'policy.pth': '{name}' holds non-finite values"):
+        load_checkpoint(_with_weights(zips["cem"], tmp_path / "nan.zip", nan))
+    with pytest.raises(ValueError, match=r"'policy.pth' holds a torch.sparse_coo tensor"):
+        load_checkpoint(_with_weights(zips["cem"], tmp_path / "sparse.zip", sparse))
+
+
+def test_log_paths_are_not_taken_from_the_file(zips, tmp_path):
+    # tensorboard_log from the file made learn() write where the file said
+    document = _json(zips["cem"], STATE_ENTRY)
+    document["attributes"]["tensorboard_log"] = str(tmp_path / "chosen_by_the_file")
+    crafted = _with_entry(zips["cem"], tmp_path / "tb.zip", STATE_ENTRY, document)
+    assert load_checkpoint(crafted).tensorboard_log is None
+    assert load_checkpoint(crafted, tensorboard_log=str(tmp_path / "mine")).tensorboard_log == str(tmp_path / "mine")
+
+
+@pytest.mark.parametrize("dtype, count", [("float128", 4), ("float64", 1000)])
+def test_space_fields_are_capped_in_bytes(zips, tmp_path, monkeypatch, dtype, count):
+    # a 2**24-element float128 Box from SB3's printed fields cost 1.1 GB before the meta check
+    monkeypatch.setattr(checkpoint, "MAX_SPACE_BYTES", 4000)  # 1000 float32 fit, 1000 float64 do not
+    space = spaces.Box(-1.0, 1.0, shape=(count,), dtype=dtype)
+    repr(space)
+    document = _json(zips["ppo"], "data")
+    document["observation_space"].update(
+        {"dtype": dtype, "_shape": [count], "low": str(space.low), "high": str(space.high)}
+    )
+    document["observation_space"].update({"low_repr": space.low_repr, "high_repr": space.high_repr})
+    crafted = _with_entry(zips["ppo"], tmp_path / "space.zip", "data", document)
+    with pytest.raises(ValueError, match=rf"'observation_space'.*{'dtype float128' if count == 4 else '8 bytes'}"):
+        load_checkpoint(crafted, algo="ppo")

@@ -61,7 +61,7 @@ from sb3_policysearch.version import __version__
 
 __all__ = [
     "MAX_JSON_ENTRY_BYTES",
-    "MAX_SPACE_ELEMENTS",
+    "MAX_SPACE_BYTES",
     "MAX_WEIGHTS_BYTES",
     "SB3_ALGORITHMS",
     "CheckpointTooLargeError",
@@ -190,8 +190,9 @@ def _umask() -> int:
 MAX_JSON_ENTRY_BYTES = 64 * 2**20
 #: cap on the uncompressed size of all ``.pth`` weights entries together
 MAX_WEIGHTS_BYTES = 2**30
-#: cap on the elements of a space rebuilt from SB3's readable fields (before its bounds are allocated)
-MAX_SPACE_ELEMENTS = 2**24
+#: cap on the bytes of each array (elements x itemsize) of a space rebuilt from SB3's readable fields, before its
+#: bounds are allocated (a Box of 2**24 float32)
+MAX_SPACE_BYTES = 2**26
 #: caps on the containers of a weights entry, counted with multiplicity (pickle's memo lets one list be referenced
 #: many times, and torch's ``Optimizer.load_state_dict`` copies recursively: 2**depth copies)
 MAX_TENSOR_TREE_NODES = 200_000
@@ -297,6 +298,11 @@ def _check_tensor_tree(value: Any, name: str) -> None:
         elif isinstance(item, (list, tuple)):
             stack.extend((v, depth + 1) for v in item)
         elif isinstance(item, th.Tensor):
+            if item.layout != th.strided or item.is_meta:  # (a sparse tensor has no strides: NotImplementedError)
+                raise ValueError(
+                    f"the weights entry {name!r} holds a {'meta' if item.is_meta else item.layout} tensor of shape "
+                    f"{tuple(item.shape)}: a state dict holds dense tensors with data only"
+                )
             needed = item.numel() * item.element_size()
             if needed and (min(item.stride(), default=1) <= 0 or needed > item.untyped_storage().nbytes()):
                 raise ValueError(
@@ -449,6 +455,9 @@ _PRINT_DEFAULTS: dict[str, Any] = {
 }
 
 
+#: attributes never taken from a file: where training writes (logs) is the caller's choice; the model keeps the
+#: constructor's defaults unless the caller passes them (``custom_objects`` or keyword arguments)
+_NOT_FROM_FILE = frozenset({"tensorboard_log", "_custom_logger", "_logger"})
 #: attributes SB3's constructor sets only when it is given an env
 _ENV_ATTRIBUTES = frozenset({"observation_space", "action_space", "n_envs"})
 
@@ -537,22 +546,22 @@ def _plain_dtype(blob: dict[str, Any], entry: str, kinds: str) -> np.dtype:
         dtype = np.dtype(name)
     except TypeError as exc:
         raise ValueError(f"SB3's data entry {entry!r}: {name!r} is not a numpy dtype") from exc
-    if dtype.kind not in kinds:
+    if dtype.kind not in kinds or dtype.itemsize > 8:  # (float128: no space of SB3's policies has it)
         raise ValueError(f"SB3's data entry {entry!r}: dtype {dtype} is not one a space of its kind has")
     return dtype
 
 
-def _shape(blob: dict[str, Any], entry: str) -> tuple[int, ...]:
+def _shape(blob: dict[str, Any], entry: str, itemsize: int) -> tuple[int, ...]:
     shape = blob.get("_shape")
     if not (isinstance(shape, list) and len(shape) <= 32 and all(type(n) is int and n >= 0 for n in shape)):
         raise ValueError(f"SB3's data entry {entry!r}: _shape {str(shape)[:40]} is not a list of non-negative ints")
     count = 1
     for n in shape:
         count *= n
-    if count > MAX_SPACE_ELEMENTS:
+    if count * itemsize > MAX_SPACE_BYTES:
         raise ValueError(
-            f"SB3's data entry {entry!r} declares a space of {count} elements, over the cap of {MAX_SPACE_ELEMENTS} "
-            "(sb3_policysearch.common.checkpoint.MAX_SPACE_ELEMENTS)"
+            f"SB3's data entry {entry!r} declares a space of {count} elements of {itemsize} bytes, over the cap of "
+            f"{MAX_SPACE_BYTES} bytes (sb3_policysearch.common.checkpoint.MAX_SPACE_BYTES)"
         )
     return tuple(shape)
 
@@ -566,7 +575,8 @@ def _int_field(blob: dict[str, Any], key: str, entry: str) -> int:
 
 def _space_from_fields(kind: type, blob: dict[str, Any], entry: str) -> spaces.Space:
     if kind is spaces.Box:
-        dtype, shape = _plain_dtype(blob, entry, "iuf"), _shape(blob, entry)
+        dtype = _plain_dtype(blob, entry, "iuf")
+        shape = _shape(blob, entry, dtype.itemsize)
         low = _parse_array(blob.get("low"), blob.get("low_repr"), dtype, shape, entry)
         high = _parse_array(blob.get("high"), blob.get("high_repr"), dtype, shape, entry)
         return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
@@ -574,12 +584,13 @@ def _space_from_fields(kind: type, blob: dict[str, Any], entry: str) -> spaces.S
         dtype = _plain_dtype(blob, entry, "iu")
         return spaces.Discrete(_int_field(blob, "n", entry), start=_int_field(blob, "start", entry), dtype=dtype)
     if kind is spaces.MultiDiscrete:
-        dtype, shape = _plain_dtype(blob, entry, "iu"), _shape(blob, entry)
+        dtype = _plain_dtype(blob, entry, "iu")
+        shape = _shape(blob, entry, dtype.itemsize)
         nvec = _parse_array(blob.get("nvec"), None, dtype, shape, entry)
         start = _parse_array(blob.get("start"), None, dtype, shape, entry)
         return spaces.MultiDiscrete(nvec, dtype=dtype, start=start)
     if kind is spaces.MultiBinary:
-        n, shape = blob.get("n"), _shape(blob, entry)
+        n, shape = blob.get("n"), _shape(blob, entry, 1)
         if not (type(n) is int or (isinstance(n, list) and all(type(k) is int for k in n))):
             raise ValueError(f"SB3's data entry {entry!r}: n {str(n)[:40]!r} is not an int or a list of ints")
         return spaces.MultiBinary(n if type(n) is int else shape)
@@ -669,6 +680,41 @@ def _rebuild_policy_kwargs(blob: dict[str, Any]) -> dict[str, Any]:
         else:
             kwargs[key] = value
     return kwargs
+
+
+#: fields of SB3's ``data`` entry that only one of its algorithms writes (A2C has none of its own: it is the one
+#: on-policy algorithm without PPO's)
+_SB3_OWN_FIELDS: dict[str, frozenset[str]] = {
+    "a2c": frozenset(),
+    "ppo": frozenset({"clip_range", "n_epochs", "target_kl"}),
+    "sac": frozenset({"target_entropy"}),
+    "td3": frozenset({"policy_delay", "target_policy_noise", "target_noise_clip"}),
+    "dqn": frozenset({"exploration_initial_eps", "exploration_final_eps", "exploration_fraction"}),
+}
+#: fields that every zip of the algorithm has
+_SB3_REQUIRED_FIELDS: dict[str, frozenset[str]] = {
+    "a2c": frozenset({"n_steps", "vf_coef", "gae_lambda"}),
+    "ppo": frozenset({"clip_range", "n_epochs", "vf_coef"}),
+    "sac": frozenset({"target_entropy", "buffer_size"}),
+    "td3": frozenset({"policy_delay", "buffer_size"}),
+    "dqn": frozenset({"exploration_fraction", "buffer_size"}),
+}
+
+
+def _check_sb3_algorithm(cls: type[BaseAlgorithm], document: Any, path: Any) -> None:
+    """Refuse SB3's zip of another algorithm than ``cls`` (the zip does not name its algorithm: the fields that only
+    one algorithm writes identify it)."""
+    algorithm = next(k for k, v in SB3_ALGORITHMS.items() if v is cls)
+    fields = set(document)
+    others = [k for k, own in _SB3_OWN_FIELDS.items() if k != algorithm and own & fields]
+    missing = sorted(_SB3_REQUIRED_FIELDS[algorithm] - fields)
+    if others or missing:
+        found = f"a {others[0].upper()} zip (it has {sorted(_SB3_OWN_FIELDS[others[0]] & fields)})" if others else None
+        raise ValueError(
+            f"{path}: this SB3 zip is {found or 'not a ' + cls.__name__ + ' zip'}"
+            f"{f' and lacks {missing}' if missing else ''}: it cannot be loaded as {cls.__name__}; pass the "
+            "algorithm that saved it as algo="
+        )
 
 
 def _sb3_data(
@@ -761,6 +807,12 @@ def load_checkpoint(
       are printed inexactly, unless ``env`` has the same space) is refused with an
       :class:`UnsafeCheckpointError` that names it.
 
+    SB3's zip of another algorithm than ``algo`` (told by the fields only one algorithm writes, e.g. PPO's
+    ``clip_range``) is refused. Where training writes (``tensorboard_log``, a custom logger) is never taken from
+    the file: pass ``tensorboard_log=`` as a keyword argument. Non-finite weights, non-finite running statistics or
+    negative variances, and optimizer states that are not one (or whose tensors, each shared reference counted, do
+    not fit the weights cap) are refused.
+
     SB3's pickled values are never unpickled; weights are read with ``torch.load(weights_only=True)`` from torch's
     zip format only. Before anything is allocated, entry sizes are capped (:data:`MAX_JSON_ENTRY_BYTES`,
     :data:`MAX_WEIGHTS_BYTES`, raised with ``max_entry_bytes``), JSON nesting is capped, weights containers are
@@ -818,7 +870,10 @@ def load_checkpoint(
                 return cls.load(
                     path, env=env, device=device, custom_objects=custom_objects, force_reset=force_reset, **kwargs
                 )
-            model = _load_plain(path, cls, data, custom_objects, params, variables, env, device, force_reset, kwargs)
+            _check_sb3_algorithm(cls, sb3_data, path)  # (after _sb3_data: a policy class of another one is named)
+            model = _load_plain(
+                path, cls, data, custom_objects, params, variables, env, device, force_reset, kwargs, weights_cap
+            )
             if env is not None and force_reset:  # SB3's load resets these too
                 reset = [k for k in reset if k not in ("_last_obs", "_last_episode_starts", "_last_original_obs")]
             reset = [k for k in reset if k not in ("ep_info_buffer", "ep_success_buffer")]  # logging statistics only
@@ -866,7 +921,9 @@ def load_checkpoint(
             data[name] = decode(value, where)
         except (TypeError, KeyError, AttributeError, ImportError, OverflowError, RecursionError) as exc:
             raise ValueError(f"{where} cannot be read ({exc!r})") from exc
-    return _load_plain(path, cls, data, custom_objects, params, variables, env, device, force_reset, kwargs)
+    return _load_plain(
+        path, cls, data, custom_objects, params, variables, env, device, force_reset, kwargs, weights_cap
+    )
 
 
 def _load_plain(
@@ -880,18 +937,96 @@ def _load_plain(
     device: str,
     force_reset: bool,
     kwargs: dict[str, Any],
+    weights_cap: int = MAX_WEIGHTS_BYTES,
 ) -> BaseAlgorithm:
     """Check the declared model against the weights, then build it (every failure a ValueError naming ``path``)."""
     merged = {**data, **custom_objects}
     try:
+        _check_finite_weights(params)
         _check_declared_model(cls, merged, params)
-        return _build(cls, data, custom_objects, params, variables, env, device, force_reset, kwargs)
+        return _build(cls, data, custom_objects, params, variables, env, device, force_reset, kwargs, weights_cap)
     except (AttributeError, TypeError, KeyError, IndexError, AssertionError, MemoryError, OverflowError) as exc:
         raise ValueError(f"{path}: the checkpoint's state does not describe a {cls.__name__} model ({exc!r})") from exc
     except (UnsafeCheckpointError, CheckpointTooLargeError):
         raise
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from exc
+
+
+def _check_optimizer_state(name: str, state: Any, optimizer: th.optim.Optimizer, limit: int) -> None:
+    """Refuse an optimizer state that torch's ``Optimizer.load_state_dict`` would expand: it must be
+    ``{"state": {int: {str: tensor | number}}, "param_groups": [...]}`` whose per-parameter tensors are shaped like
+    their parameter (or are 0-d, as Adam's ``step``), and the bytes those tensors take once cast to their
+    parameter's dtype, each reference counted (torch casts every reference separately), must fit ``limit``."""
+    entry = f"the weights entry {name + '.pth'!r}"
+    if not (isinstance(state, dict) and set(state) == {"state", "param_groups"}):
+        keys = sorted(map(str, state))[:8] if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"{entry} is not an optimizer state dict (keys {keys}, not ['param_groups', 'state'])")
+    groups, per_param = state["param_groups"], state["state"]
+    if not (isinstance(groups, list) and all(isinstance(g, dict) for g in groups)):
+        raise ValueError(f"{entry}: 'param_groups' is not a list of dicts")
+    ids: list[Any] = []
+    for group in groups:
+        indices = group.get("params")
+        if not (isinstance(indices, list) and all(type(i) is int for i in indices)):
+            raise ValueError(f"{entry}: a param group's 'params' is not a list of ints")
+        for key, value in group.items():
+            plain = value is None or isinstance(value, (bool, int, float, str))
+            numbers = isinstance(value, (list, tuple)) and all(isinstance(v, (int, float)) for v in value)
+            scalar = isinstance(value, th.Tensor) and value.numel() <= 1
+            if key != "params" and not (plain or numbers or scalar):
+                raise ValueError(f"{entry}: the param group option {str(key)[:40]!r} is not a number")
+        ids.extend(indices)
+    parameters = [p for group in optimizer.param_groups for p in group["params"]]
+    if len(ids) != len(parameters) or len(set(ids)) != len(ids):
+        raise ValueError(
+            f"{entry} holds the state of {len(ids)} parameters (ids {str(ids)[:60]}), the model's optimizer has "
+            f"{len(parameters)}"
+        )
+    by_id = dict(zip(ids, parameters, strict=True))
+    if not isinstance(per_param, dict):
+        raise ValueError(f"{entry}: 'state' is not a dict")
+    total = 0
+    for index, values in per_param.items():
+        if type(index) is not int or index not in by_id or not isinstance(values, dict):
+            raise ValueError(f"{entry}: 'state' must map the ids of its param groups to dicts, not {str(index)[:40]!r}")
+        parameter = by_id[index]
+        for key, value in values.items():
+            if not isinstance(key, str):
+                raise ValueError(f"{entry}: parameter {index}'s state has a key {str(key)[:40]!r} that is not a str")
+            if isinstance(value, th.Tensor):
+                if value.is_sparse or value.layout != th.strided:
+                    raise ValueError(f"{entry}: parameter {index}'s {key!r} is a {value.layout} tensor, not dense")
+                if value.ndim != 0 and value.shape != parameter.shape:
+                    raise ValueError(
+                        f"{entry}: parameter {index}'s {key!r} has shape {tuple(value.shape)}, the parameter "
+                        f"{tuple(parameter.shape)}: not the state of this optimizer"
+                    )
+                total += value.numel() * max(value.element_size(), parameter.element_size())
+            elif not isinstance(value, (int, float)):
+                raise ValueError(
+                    f"{entry}: parameter {index}'s {str(key)[:40]!r} is a {type(value).__name__}, not a tensor or a "
+                    "number"
+                )
+    if total > limit:
+        raise CheckpointTooLargeError(
+            f"{entry} expands to {total} bytes of optimizer state (each shared reference counted), over the cap of "
+            f"{limit} bytes for the weights; pass max_entry_bytes= to load_checkpoint if you trust its source"
+        )
+
+
+def _check_finite_weights(params: dict[str, Any]) -> None:
+    """Refuse non-finite values in the weights (a NaN weight makes every action NaN)."""
+    for entry, tensors in params.items():
+        if not isinstance(tensors, dict) or entry.endswith("optimizer"):
+            continue
+        for key, value in tensors.items():
+            floating = isinstance(value, th.Tensor) and (value.is_floating_point() or value.is_complex())
+            if floating and not bool(th.isfinite(value).all()):
+                raise ValueError(
+                    f"the weights entry {entry + '.pth'!r}: {str(key)[:80]!r} holds non-finite values (NaN or inf); "
+                    "the checkpoint is corrupted"
+                )
 
 
 def _build(
@@ -904,12 +1039,15 @@ def _build(
     device: str,
     force_reset: bool,
     kwargs: dict[str, Any],
+    weights_cap: int = MAX_WEIGHTS_BYTES,
 ) -> BaseAlgorithm:
     """SB3's ``load`` procedure on decoded attributes (construct without setup, update, setup, set weights).
 
     Attributes read from the file must be instance attributes that the constructor sets (so that a file cannot
     replace a method); ``custom_objects`` and ``kwargs`` come from the caller and are not restricted.
     """
+    # paths where training writes are the caller's choice, never the file's (pass them as kwargs)
+    data = {k: v for k, v in data.items() if k not in _NOT_FROM_FILE}
     data = {**data, **custom_objects}
     policy_class = data.get("policy_class")
     if not (isinstance(policy_class, type) and issubclass(policy_class, BasePolicy)):
@@ -929,10 +1067,18 @@ def _build(
     constructed = set(vars(model)) | _ENV_ATTRIBUTES
     for name in data:
         if name not in custom_objects and (name not in constructed or shadows_class_member(type(model), name)):
-            raise ValueError(f"the checkpoint sets {name!r}, which is not an attribute of a {cls.__name__} model")
+            raise ValueError(
+                f"the checkpoint sets {str(name)[:80]!r}, which is not an attribute of a {cls.__name__} model"
+            )
     model.__dict__.update(data)
     model.__dict__.update(kwargs)
     model._setup_model()
+    for name, state in params.items():
+        target: Any = model
+        for part in name.split("."):
+            target = getattr(target, part, None)
+        if isinstance(target, th.optim.Optimizer):
+            _check_optimizer_state(name, state, target, weights_cap)
     try:
         model.set_parameters(params, exact_match=True, device=device)
     except (RuntimeError, ValueError) as exc:

@@ -8,14 +8,18 @@ zip runs arbitrary code under ``PPO.load``. The algorithms of this package write
 
 - classes from the modules of torch, Stable-Baselines3, Gymnasium's spaces and this package (policy classes,
   activation functions, optimizers, features extractors): a class, never called at decode time;
-- the fixed list :data:`SAFE_OBJECT_TYPES` (schedules, running statistics), rebuilt from their attributes;
+- the fixed list :data:`SAFE_OBJECT_TYPES` (schedules, running statistics), rebuilt from their attributes, and only
+  when their module is already imported (rl_zoo3's ``SimpleLinearSchedule`` is otherwise rebuilt as SB3's
+  ``LinearSchedule(initial_value, 0.0, 1.0)``, the same schedule); running statistics must be finite, their
+  variances and counts non-negative;
 - numpy arrays of numeric dtypes, numpy bit generators, Gymnasium spaces.
 
 Nothing is imported to decode: classes are looked up in the namespaces (``vars``) of modules already imported, by
 their own module and qualified name (never through a module's ``__getattr__``, which in torch imports submodules
 lazily), and must be torch modules, optimizers or spaces; attribute names may not shadow what a class defines.
 Documents nested deeper than :data:`MAX_NESTING_DEPTH` and malformed values (wrong types, bad base64, shapes that do
-not fit their data) are refused with a ``ValueError`` that names the value's path.
+not fit their data) are refused with a ``ValueError`` that names the value's path (built only when it is
+raised: decoding costs time linear in the document, whatever the length of its keys).
 
 Types are kept exactly (a ``defaultdict`` or a named tuple is not silently made a dict or a tuple: it has no
 encoding). What cannot be encoded (a user's function or class) is listed in the entry's ``"unencoded"``
@@ -27,7 +31,6 @@ from __future__ import annotations
 
 import base64
 import collections
-import importlib
 import inspect
 import sys
 from typing import Any
@@ -139,12 +142,65 @@ def resolve_class(name: str) -> type:
     return _import_class(name)
 
 
-def _object_type(name: str) -> type:
-    """One of :data:`SAFE_OBJECT_TYPES` (its module imported: the list is fixed, not read from the file)."""
+def _object_type(name: str) -> type | None:
+    """One of :data:`SAFE_OBJECT_TYPES` from its module if that is already imported, else None (nothing is
+    imported because of a file: importing rl_zoo3 runs hundreds of modules)."""
     if name not in SAFE_OBJECT_TYPES:
         raise ValueError(f"the checkpoint names {name!r}, which is not one of the objects it may hold")
-    importlib.import_module(name.partition(":")[0])
+    if name.partition(":")[0] not in sys.modules:
+        return None
     return _resolve(name)
+
+
+#: running statistics: the attributes that must be finite, and those that must also be non-negative
+_STATISTICS = {
+    "sb3_policysearch.common.normalization:_Moments": (("mean",), ("var", "count")),
+    "stable_baselines3.common.running_mean_std:RunningMeanStd": (("mean",), ("var", "count")),
+    "sb3_policysearch.common.normalization:ObsNormalizer": (("_shift", "_scale"), ("clip", "epsilon")),
+}
+
+
+def _real_values(value: Any, what: str, where: Where) -> list[np.ndarray]:
+    """The arrays in ``value`` (a number, an array, or a dict of them, as ``ObsNormalizer`` keeps per key), which
+    must be real numbers."""
+    values = list(value.values()) if isinstance(value, dict) else [value]
+    arrays = []
+    for item in values:
+        array = np.asarray(item) if isinstance(item, (int, float, np.ndarray, np.generic)) else None
+        if array is None or isinstance(item, bool) or array.dtype.kind not in "iuf":
+            kind = array.dtype if array is not None and not isinstance(item, bool) else type(item).__name__
+            raise ValueError(f"{where}: {what} is {kind} {str(item)[:40]!r}, not a real number or array")
+        arrays.append(array)
+    return arrays
+
+
+def _check_statistics(name: str, attributes: dict[str, Any], where: Where) -> None:
+    """Refuse running statistics that are NaN, infinite or negative where they cannot be (a NaN variance makes
+    every normalized observation, and so every action, NaN)."""
+    finite, non_negative = _STATISTICS.get(name, ((), ()))
+    for key in (*finite, *non_negative):
+        if key not in attributes:
+            continue
+        for array in _real_values(attributes[key], f"the {name.rpartition(':')[2]}'s {key!r}", where):
+            if not np.isfinite(array).all() or (key in non_negative and (array < 0).any()):
+                kind = "finite and non-negative" if key in non_negative else "finite"
+                raise ValueError(
+                    f"{where}: the {name.rpartition(':')[2]}'s {key!r} holds {str(array.ravel()[:4])[:60]}; "
+                    f"running statistics are {kind} (the checkpoint is corrupted)"
+                )
+
+
+def _simple_linear_schedule(attributes: Any, where: Where) -> Any:
+    """rl_zoo3's ``SimpleLinearSchedule(initial_value)`` (``progress_remaining * initial_value``) as SB3's
+    ``LinearSchedule(initial_value, 0.0, 1.0)``, the same schedule (up to rounding), when rl_zoo3 is not imported."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    value = attributes.get("initial_value") if isinstance(attributes, dict) else None
+    if set(attributes) != {"initial_value"} or not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise ValueError(
+            f"{where}: a SimpleLinearSchedule holds one number 'initial_value', not {str(attributes)[:80]}"
+        )
+    return LinearSchedule(float(value), 0.0, 1.0)
 
 
 def shadows_class_member(owner: type, name: Any) -> bool:
@@ -164,11 +220,13 @@ def shadows_class_member(owner: type, name: Any) -> bool:
     return callable(member) or hasattr(member, "__get__")
 
 
-def _check_attribute_names(owner: type, names: Any, where: str) -> None:
+def _check_attribute_names(owner: type, names: Any, where: Where) -> None:
     """Attribute names read from a file may not shadow what the class defines (methods, properties)."""
     for attribute in names:
         if shadows_class_member(owner, attribute):
-            raise ValueError(f"the checkpoint sets {attribute!r} on {where}, which is not a plain instance attribute")
+            raise ValueError(
+                f"the checkpoint sets {str(attribute)[:80]!r} on {where}, which is not a plain instance attribute"
+            )
 
 
 def _encode_array(value: np.ndarray) -> dict[str, Any]:
@@ -268,7 +326,44 @@ def check_nesting(document: Any, where: str, limit: int = MAX_NESTING_DEPTH) -> 
             stack.extend((v, depth + 1) for v in (value.values() if isinstance(value, dict) else value))
 
 
-def _field(blob: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
+class _Path:
+    """A value's path in a document, formatted only when an error names it (formatting it for every element would
+    cost the length of the path, which a file chooses, per element: quadratic time)."""
+
+    __slots__ = ("parent", "part")
+
+    def __init__(self, parent: Where, part: Any) -> None:
+        self.parent = parent
+        self.part = part
+
+    def __str__(self) -> str:
+        parts: list[str] = []
+        node: Where = self
+        while isinstance(node, _Path):
+            part = node.part
+            parts.append(part if isinstance(part, str) else f"[{part[0]!r}]")
+            node = node.parent
+        return node + "".join(reversed(parts))
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self), spec)
+
+
+#: a path: a plain name, or a :class:`_Path` below one
+Where = str | _Path
+
+
+def _at(where: Where, key: Any) -> _Path:
+    """The path of ``where[key]`` (formatted later)."""
+    return _Path(where, (key,))
+
+
+def _dot(where: Where, name: str) -> _Path:
+    """The path of ``where.name`` (formatted later)."""
+    return _Path(where, "." + name)
+
+
+def _field(blob: dict[str, Any], key: str, kind: type | tuple[type, ...], where: Where) -> Any:
     """``blob[key]``, which must be of type ``kind`` (bool is not an int here)."""
     if key not in blob:
         raise ValueError(f"{where} has no {key!r} field")
@@ -283,14 +378,14 @@ def _is_int(value: Any) -> bool:
     return type(value) is int or (isinstance(value, np.integer) and not isinstance(value, np.bool_))
 
 
-def _items(blob: dict[str, Any], where: str, pairs: bool = False) -> list[Any]:
+def _items(blob: dict[str, Any], where: Where, pairs: bool = False) -> list[Any]:
     items = _field(blob, "items", list, where)
     if pairs and not all(isinstance(p, list) and len(p) == 2 for p in items):
         raise ValueError(f"{where}: 'items' must be a list of [key, value] pairs")
     return items
 
 
-def _decode_array(blob: Any, where: str) -> np.ndarray:
+def _decode_array(blob: Any, where: Where) -> np.ndarray:
     if not isinstance(blob, dict):
         raise ValueError(f"{where} is not an encoded array")
     dtype_name = _field(blob, "dtype", str, where)
@@ -322,23 +417,23 @@ def _decode_array(blob: Any, where: str) -> np.ndarray:
     return np.frombuffer(raw, dtype=dtype).reshape(tuple(shape)).copy()
 
 
-def _decode_space(blob: dict[str, Any], where: str) -> spaces.Space:
+def _decode_space(blob: dict[str, Any], where: Where) -> spaces.Space:
     kind = blob[_TAG]
     try:
         if kind == "Box":
-            low = _decode_array(_field(blob, "low", dict, where), f"{where}.low")
-            high = _decode_array(_field(blob, "high", dict, where), f"{where}.high")
+            low = _decode_array(_field(blob, "low", dict, where), _dot(where, "low"))
+            high = _decode_array(_field(blob, "high", dict, where), _dot(where, "high"))
             if low.shape != high.shape or low.dtype != high.dtype:
                 raise ValueError(f"{where}: low {low.shape} {low.dtype} and high {high.shape} {high.dtype} differ")
             return spaces.Box(low=low, high=high, dtype=low.dtype)
         if kind == "Discrete":
             return spaces.Discrete(_field(blob, "n", int, where), start=_field(blob, "start", int, where))
         if kind == "MultiDiscrete":
-            nvec = _decode_array(_field(blob, "nvec", dict, where), f"{where}.nvec")
-            start = _decode_array(_field(blob, "start", dict, where), f"{where}.start")
+            nvec = _decode_array(_field(blob, "nvec", dict, where), _dot(where, "nvec"))
+            start = _decode_array(_field(blob, "start", dict, where), _dot(where, "start"))
             return spaces.MultiDiscrete(nvec, dtype=nvec.dtype, start=start)
         if kind == "MultiBinary":
-            n = _decode(blob.get("n"), f"{where}.n")
+            n = _decode(blob.get("n"), _dot(where, "n"))
             if not (type(n) is int or (isinstance(n, (list, tuple, np.ndarray)) and all(_is_int(k) for k in n))):
                 raise ValueError(f"{where}: 'n' must be an int or a sequence of ints")
             return spaces.MultiBinary(n)
@@ -346,16 +441,16 @@ def _decode_space(blob: dict[str, Any], where: str) -> spaces.Space:
             pairs = _field(blob, "spaces", list, where)
             if not all(isinstance(p, list) and len(p) == 2 and isinstance(p[0], str) for p in pairs):
                 raise ValueError(f"{where}: 'spaces' must be a list of [name, space] pairs")
-            return spaces.Dict({k: _decode_space_value(s, f"{where}[{k!r}]") for k, s in pairs})
+            return spaces.Dict({k: _decode_space_value(s, _at(where, k)) for k, s in pairs})
         items = _field(blob, "spaces", list, where)
-        return spaces.Tuple([_decode_space_value(s, f"{where}[{i}]") for i, s in enumerate(items)])
+        return spaces.Tuple([_decode_space_value(s, _at(where, i)) for i, s in enumerate(items)])
     except (TypeError, AssertionError, OverflowError, ValueError) as exc:  # gymnasium's own checks of the values
-        if str(exc).startswith(where):
+        if str(exc).startswith(str(where)):
             raise
         raise ValueError(f"{where}: not a valid {kind} space ({exc})") from exc
 
 
-def _decode_space_value(blob: Any, where: str) -> spaces.Space:
+def _decode_space_value(blob: Any, where: Where) -> spaces.Space:
     if not (isinstance(blob, dict) and blob.get(_TAG) in _SPACE_TAGS):
         raise ValueError(f"{where} is not an encoded space")
     return _decode_space(blob, where)
@@ -377,14 +472,14 @@ def decode(blob: Any, where: str = "the checkpoint") -> Any:
     return _decode(blob, where)
 
 
-def _decode(blob: Any, where: str) -> Any:
+def _decode(blob: Any, where: Where) -> Any:
     if isinstance(blob, list):
-        return [_decode(v, f"{where}[{i}]") for i, v in enumerate(blob)]
+        return [_decode(v, _at(where, i)) for i, v in enumerate(blob)]
     if not isinstance(blob, dict):
         return blob
     kind = blob.get(_TAG)
     if kind is None:
-        return {k: _decode(v, f"{where}[{k!r}]") for k, v in blob.items()}
+        return {k: _decode(v, _at(where, k)) for k, v in blob.items()}
     if kind == "float":
         value = blob.get("value")
         if value not in ("inf", "-inf", "nan"):
@@ -398,15 +493,15 @@ def _decode(blob: Any, where: str) -> Any:
             raise ValueError(f"{where}: a scalar must have shape []")
         return array[()]
     if kind == "tuple":
-        return tuple(_decode(v, f"{where}[{i}]") for i, v in enumerate(_items(blob, where)))
+        return tuple(_decode(v, _at(where, i)) for i, v in enumerate(_items(blob, where)))
     if kind == "deque":
         maxlen = blob.get("maxlen")
         if maxlen is not None and not (type(maxlen) is int and maxlen >= 0):
             raise ValueError(f"{where}: 'maxlen' must be None or a non-negative int")
-        items = (_decode(v, f"{where}[{i}]") for i, v in enumerate(_items(blob, where)))
+        items = (_decode(v, _at(where, i)) for i, v in enumerate(_items(blob, where)))
         return collections.deque(items, maxlen=maxlen)
     if kind in ("dict", "odict"):
-        pairs = [(_decode(k, f"{where}.key"), _decode(v, f"{where}[{k!r}]")) for k, v in _items(blob, where, True)]
+        pairs = [(_decode(k, _dot(where, "key")), _decode(v, _at(where, k))) for k, v in _items(blob, where, True)]
         try:
             return dict(pairs) if kind == "dict" else collections.OrderedDict(pairs)
         except TypeError as exc:  # an unhashable key
@@ -417,7 +512,7 @@ def _decode(blob: Any, where: str) -> Any:
             raise ValueError(f"{where}: unknown bit generator {str(name)[:40]!r} in the checkpoint")
         bit_generator = getattr(np.random, str(name))()
         try:
-            bit_generator.state = _decode(_field(blob, "state", dict, where), f"{where}.state")
+            bit_generator.state = _decode(_field(blob, "state", dict, where), _dot(where, "state"))
         except (TypeError, KeyError, OverflowError, ValueError) as exc:
             raise ValueError(f"{where}: not a {name} state ({exc!r})") from exc
         return np.random.Generator(bit_generator)
@@ -426,11 +521,17 @@ def _decode(blob: Any, where: str) -> Any:
     if kind == "class":
         return _import_class(_field(blob, "name", str, where))
     if kind == "object":
-        cls = _object_type(_field(blob, "type", str, where))
-        attributes = _decode(_field(blob, "attributes", dict, where), f"{where}.attributes")
+        name = _field(blob, "type", str, where)
+        cls = _object_type(name)
+        attributes = _decode(_field(blob, "attributes", dict, where), _dot(where, "attributes"))
+        if cls is None and name == "rl_zoo3.utils:SimpleLinearSchedule":
+            return _simple_linear_schedule(attributes, where)
+        if cls is None:
+            raise ValueError(f"{where}: the checkpoint holds a {name}, whose module is not imported; import it first")
         if not isinstance(attributes, dict):
             raise ValueError(f"{where}: the checkpoint's {cls.__name__} has no attribute dict")
         _check_attribute_names(cls, attributes, cls.__name__)
+        _check_statistics(name, attributes, where)
         obj: Any = object.__new__(cls)
         obj.__dict__.update(attributes)
         return obj

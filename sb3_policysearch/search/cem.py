@@ -8,6 +8,7 @@ import numpy as np
 
 from sb3_policysearch.search.base import SearchOptimizer
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
+from sb3_policysearch.search.utils import tie_average
 
 __all__ = ["CEMOptimizer"]
 
@@ -106,12 +107,11 @@ class CEMOptimizer(SearchOptimizer):
         :param returns: returns ``(n,)``.
         :return: normalised weights ``(n,)``.
         """
-        n_e = self.n_elite(returns.shape[0])
-        threshold = np.sort(returns)[::-1][n_e - 1]  # the n_e-th best return
-        above, tied = returns > threshold, returns == threshold
-        w = np.where(above, 1.0, 0.0)
-        w[tied] = (n_e - int(np.sum(above))) / int(np.sum(tied))
-        return w / n_e
+        n, n_e = returns.shape[0], self.n_elite(returns.shape[0])
+        order = np.argsort(-returns, kind="stable")
+        w = np.empty(n)
+        w[order] = tie_average(returns[order], np.where(np.arange(n) < n_e, 1.0 / n_e, 0.0))
+        return w
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         w = self.sample_weights(returns)

@@ -7,7 +7,7 @@ ranking-based optimizers (TR-CMA-ES, xNES, SNES):
 
 * a generation of equal returns ranks nothing: :class:`~sb3_policysearch.search.base.SearchOptimizer` keeps the
   distribution and every path unchanged and counts it for ``stop()``'s ``flatfitness``;
-* ties: :func:`tie_average` gives tied candidates the mean of the rank weights they span, so the sampling order
+* ties: :func:`.tie_average` gives tied candidates the mean of the rank weights they span, so the sampling order
   among equal returns carries no weight;
 * bounds (the shared :class:`~sb3_policysearch.search.base.StepSizeControl`, applied in CMA-ES's own
   parametrisation ``sigma^2 C``): the condition of ``C`` is held at ``max_condition`` (pycma's
@@ -24,23 +24,9 @@ import numpy as np
 from sb3_policysearch.search.base import SearchOptimizer, default_population_size, resolve_diagonal
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
 from sb3_policysearch.search.linalg import bound_std, symmetrize
+from sb3_policysearch.search.utils import tie_average
 
-__all__ = ["CMAESOptimizer", "cma_weights", "tie_average"]
-
-
-def tie_average(sorted_returns: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Rank weights with ties shared: candidates of equal return get the mean of the weights of the ranks they
-    span (their sum is unchanged), so an order among equal returns (the sampling order) carries no weight.
-
-    :param sorted_returns: returns sorted best first ``(lambda,)``.
-    :param weights: weight of each rank, best first ``(lambda,)``.
-    :return: the weight of each sorted candidate; ``weights`` itself when no two returns are equal.
-    """
-    starts = np.flatnonzero(np.r_[True, sorted_returns[1:] != sorted_returns[:-1]])
-    if starts.size == sorted_returns.shape[0]:
-        return weights
-    counts = np.diff(np.r_[starts, sorted_returns.shape[0]])
-    return np.repeat(np.add.reduceat(np.asarray(weights, dtype=np.float64), starts) / counts, counts)
+__all__ = ["CMAESOptimizer", "cma_weights"]
 
 
 def cma_weights(population_size: int, dim: int, active: bool = True) -> tuple[np.ndarray, float, float, float]:
@@ -89,7 +75,7 @@ class CMAESOptimizer(SearchOptimizer):
     costs ``O(n^3)`` per generation.
 
     Returns that say little (see the module docstring): a generation of equal returns leaves mean, step size,
-    covariance and paths unchanged; tied candidates share their rank weights (:func:`tie_average`), and the path
+    covariance and paths unchanged; tied candidates share their rank weights (:func:`.tie_average`), and the path
     normalisation ``mu_eff`` is then that of the weights actually used (``1 / sum w_i^2``), so that ``sqrt(mu_eff)
     C^-1/2 y_w`` stays ``N(0, I)`` under random selection. The condition of ``C`` is held at ``max_condition``
     and every standard deviation ``sigma sqrt(eig C)`` within ``[min_std_ratio, max_std_ratio]`` times the
@@ -238,7 +224,7 @@ class CMAESOptimizer(SearchOptimizer):
             self.dist = Gaussian(mean, cov=self.sigma**2 * self.c_diag)
 
     def _selection(self, thetas: np.ndarray, returns: np.ndarray) -> tuple[Any, ...]:
-        """Check the population, rank it best first (ties shared, :func:`tie_average`) and record the returns
+        """Check the population, rank it best first (ties shared, :func:`.tie_average`) and record the returns
         for :meth:`stop`'s ``tolfun``.
 
         :param thetas: the candidates.

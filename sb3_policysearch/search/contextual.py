@@ -190,7 +190,7 @@ class ContextualSearchOptimizer(StepSizeControl):
             entropy=self.dist.entropy(),
             mean_return=float(np.mean(returns)),
             max_return=float(np.max(returns)),
-            std=float(np.mean(self.dist.std)),  # (marginals: no d x d matrix for a diagonal one)
+            std=float(np.mean(np.sqrt(np.diag(self.dist.cov)))),
         )
         return stats
 

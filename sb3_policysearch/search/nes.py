@@ -18,9 +18,9 @@ import numpy as np
 import scipy.linalg
 
 from sb3_policysearch.search.base import SearchOptimizer, default_population_size
-from sb3_policysearch.search.cmaes import tie_average
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
 from sb3_policysearch.search.linalg import bound_std
+from sb3_policysearch.search.utils import tie_average
 
 __all__ = ["SNESOptimizer", "XNESOptimizer", "nes_utilities"]
 
@@ -28,7 +28,7 @@ __all__ = ["SNESOptimizer", "XNESOptimizer", "nes_utilities"]
 def nes_utilities(returns: np.ndarray) -> np.ndarray:
     """Fitness shaping (JMLR 2014, Sec. 3.1): rank-based utilities ``u_k = max(0, ln(lambda/2 + 1) - ln k) /
     sum_j max(0, ln(lambda/2 + 1) - ln j) - 1/lambda`` for the ``k``-th best candidate; they sum to zero. Tied
-    candidates share the mean utility of the ranks they span (:func:`~sb3_policysearch.search.cmaes.tie_average`),
+    candidates share the mean utility of the ranks they span (:func:`~sb3_policysearch.search.utils.tie_average`),
     so equal returns get equal utilities (all zero when every return is equal).
 
     :param returns: returns ``(lambda,)``, larger is better.

@@ -14,6 +14,7 @@ __all__ = [
     "exponential_weights",
     "mixture_log_weights",
     "returns_are_flat",
+    "tie_average",
     "transform_returns",
 ]
 
@@ -74,6 +75,21 @@ def returns_are_flat(returns: np.ndarray, axis: int | None = None) -> bool:
     r = np.asarray(returns, dtype=np.float64)
     spread = np.max(r, axis=axis) - np.min(r, axis=axis)
     return bool(np.all(spread <= FLAT_RTOL * np.max(np.abs(r), axis=axis)))
+
+
+def tie_average(sorted_returns: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Rank weights with ties shared: candidates of equal return get the mean of the weights of the ranks they
+    span (their sum is unchanged), so an order among equal returns (the sampling order) carries no weight.
+
+    :param sorted_returns: returns sorted best first ``(lambda,)``.
+    :param weights: weight of each rank, best first ``(lambda,)``.
+    :return: the weight of each sorted candidate; ``weights`` itself when no two returns are equal.
+    """
+    starts = np.flatnonzero(np.r_[True, sorted_returns[1:] != sorted_returns[:-1]])
+    if starts.size == sorted_returns.shape[0]:
+        return weights
+    counts = np.diff(np.r_[starts, sorted_returns.shape[0]])
+    return np.repeat(np.add.reduceat(np.asarray(weights, dtype=np.float64), starts) / counts, counts)
 
 
 def centered_ranks(returns: np.ndarray) -> np.ndarray:
