@@ -120,7 +120,7 @@ class CEMOptimizer(SearchOptimizer):
         noise = self.extra_noise * self.sigma0**2 * self.noise_decay**self.generation
         mean = (1.0 - alpha) * fitted.mean + alpha * self.dist.mean
         if isinstance(self.dist, DiagGaussian):
-            var = (1.0 - alpha) * np.diag(fitted.cov) + alpha * self.dist.std**2 + noise
+            var = (1.0 - alpha) * fitted.std**2 + alpha * self.dist.std**2 + noise  # (no d x d matrix)
             self.dist = DiagGaussian(mean, np.sqrt(np.maximum(var, 1e-300)))
         else:
             cov = (1.0 - alpha) * fitted.cov + alpha * self.dist.cov + noise * np.eye(self.dim)
