@@ -23,7 +23,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from typing import Any, ClassVar, NoReturn, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -38,21 +38,18 @@ from stable_baselines3.common.policies import (
     MultiInputActorCriticPolicy,
 )
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import is_vectorized_observation, safe_mean
+from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
 from sb3_policysearch import search
 from sb3_policysearch.common.checkpoint import save_with_state
-from sb3_policysearch.common.episode_buffer import (
-    check_observations,
-    check_rewards,
-    endless_episode_error,
-    resolve_episode_step_cap,
-)
 from sb3_policysearch.common.normalization import ObsNormalizer
+from sb3_policysearch.common.vec_env import OBSERVATION_TRANSFORMS
 from sb3_policysearch.envs import ensure_registered
-from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor, NonFiniteActionError
+from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.episodic.contexts import CONTEXT_FEATURES, ContextSpec, predict_contextual
+from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError
 from sb3_policysearch.multiagent import ParameterSharingVecEnv
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
@@ -67,15 +64,6 @@ _ON_STOP = ("warn", "restart", "stop")
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 #: the numerical failures of an update that mean the search distribution diverged
 _DIVERGENCE_ERRORS = (OverflowError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError)
-_UNCHANGED = (
-    "Nothing of this generation was committed: the policy, the search distribution and the observation "
-    "statistics are as they were, so training can go on once the env is fixed (model.set_env(...))"
-)
-
-
-class SearchDivergedError(ValueError):
-    """The search distribution produced candidates or actions that cannot be played (NaN, inf, beyond float32),
-    or its update failed numerically."""
 
 
 def describe_search(optimizer: Any) -> str:
@@ -271,7 +259,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
         self.search_kwargs = dict(search_kwargs or {})
         self.context = context
-        if context_features not in ("auto", "linear", "constant"):
+        if context_features not in CONTEXT_FEATURES:
             raise ValueError(f"context_features must be 'auto', 'linear' or 'constant', got {context_features!r}")
         self.context_features = context_features
         if candidates_per_context is not None and candidates_per_context < 1:
@@ -310,11 +298,14 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 "REINFORCE) or SB3's for parameter sharing"
             )
         while isinstance(wrapped, VecEnvWrapper):
-            if not isinstance(wrapped, _PASSIVE_WRAPPERS):
+            # passive wrappers, and those that transform each slot's observation without state (the slot resets
+            # pass through them: SB3's VecTransposeImage, which SB3 adds itself for CnnPolicy on images)
+            if not isinstance(wrapped, _PASSIVE_WRAPPERS + OBSERVATION_TRANSFORMS):
                 raise ValueError(
                     f"{type(wrapped).__name__} is not supported: episodic search resets env slots one by one "
-                    "(for common random numbers), which bypasses VecEnv wrappers that transform observations. "
-                    "Use normalize_obs=True instead of VecNormalize, and gymnasium wrappers inside the VecEnv."
+                    "(for common random numbers), which bypasses VecEnv wrappers that transform observations "
+                    "with state. Use normalize_obs=True instead of VecNormalize, and gymnasium wrappers inside "
+                    "the VecEnv."
                 )
             wrapped = wrapped.venv
 
@@ -363,13 +354,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :return: the optimizer.
         """
         name, kwargs = self.optimizer_name, dict(self.search_kwargs)
-        if self.context is not None:
+        spec = self._context_spec()
+        if spec is not None:
             name = self.contextual_optimizer_name
-            accepted = inspect.signature(search.REGISTRY[name].__init__).parameters
-            kwargs = {k: v for k, v in kwargs.items() if k in accepted}
-            kwargs["context_dim"] = self._context_dim()
-            if self._context_free_mean():
-                kwargs["features"] = search.constant_context_features
+            kwargs = spec.optimizer_kwargs(search.REGISTRY[name], kwargs)
         elif "generation_offsets" in inspect.signature(search.REGISTRY[name].__init__).parameters:
             # under common random numbers returns compare within a generation only
             kwargs.setdefault("generation_offsets", self.common_random_numbers)
@@ -384,57 +372,43 @@ class EpisodicAlgorithm(BaseAlgorithm):
         )
 
     # ------------------------------------------------------------------ contexts
+    def _context_spec(self) -> ContextSpec | None:
+        """The context choices (:mod:`sb3_policysearch.episodic.contexts`), or None without ``context``."""
+        if self.context is None:
+            return None
+        return ContextSpec(
+            self.context,
+            self.context_features,
+            self.candidates_per_context,
+            self.policy_class,
+            self.observation_space,
+        )
+
     def contexts_of(self, observation: Any) -> np.ndarray:
         """The contexts of a batch of (raw) observations.
 
         :param observation: a batch of observations (array or dict of arrays).
         :return: contexts ``(n, k)``.
         """
-        if isinstance(self.context, str):
-            if not isinstance(observation, dict) or self.context not in observation:
-                raise ValueError(
-                    f"context={self.context!r} names no entry of the observations: use a key of the Dict "
-                    "observation space or a function"
-                )
-            value = np.asarray(observation[self.context], dtype=np.float64)
-            return value.reshape(value.shape[0], -1)
-        assert self.context is not None
-        contexts = np.asarray(self.context(observation), dtype=np.float64)
-        return contexts.reshape(contexts.shape[0], -1)
+        spec = self._context_spec()
+        assert spec is not None, "contexts_of needs context=..."
+        return spec.contexts_of(observation)
 
     def _context_free_mean(self) -> bool:
-        """Whether the contextual search mean ignores the context (``context_features``; with ``"auto"``: when
-        the policy takes the context key as an input itself, as ``GoalErrorPolicy`` does ``desired_goal``)."""
-        if self.context_features == "auto":
-            return isinstance(self.context, str) and self.context in getattr(self.policy_class, "context_inputs", ())
-        return self.context_features == "constant"
+        """Whether the contextual search mean ignores the context (see :meth:`ContextSpec.context_free_mean`)."""
+        spec = self._context_spec()
+        return spec is not None and spec.context_free_mean()
 
     def _group_size(self) -> int:
-        """Candidates per context: as given, else the whole generation with a context-free mean (the contexts
-        then enter through a value per context only, which needs candidates that share one: the contextual
-        form of common random numbers) and 1 otherwise."""
-        if self.candidates_per_context is not None:
-            return self.candidates_per_context
-        if self._context_free_mean():
-            return int(self.search.population_size)
-        return 1
+        """Candidates per context (see :meth:`ContextSpec.group_size`)."""
+        spec = self._context_spec()
+        assert spec is not None, "candidates per context need context=..."
+        return spec.group_size(int(self.search.population_size))
 
     def _context_dim(self) -> int:
-        space = self.observation_space
-        if isinstance(self.context, str):
-            if not isinstance(space, spaces.Dict) or self.context not in space.spaces:
-                raise ValueError(
-                    f"context={self.context!r} is not a key of the observation space {space}: "
-                    "use one of its Dict keys or a function of the observations"
-                )
-            return int(np.prod(space.spaces[self.context].shape or (1,)))
-        sample = space.sample()
-        batch = (
-            {k: np.asarray(v)[None] for k, v in sample.items()}
-            if isinstance(sample, dict)
-            else np.asarray(sample)[None]
-        )
-        return int(self.contexts_of(batch).shape[1])
+        spec = self._context_spec()
+        assert spec is not None, "a context dimension needs context=..."
+        return spec.context_dim()
 
     def _default_population(self, name: str) -> int | None:
         """The optimizer's default population, rounded up to a multiple of the env slots (and of the candidates
@@ -442,14 +416,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         default = getattr(search.REGISTRY[name], "default_population_size", None)
         if default is None or self.env is None:
             return None
-        step = self.env.num_envs
-        if self.context is not None:
-            n_features = 1 if self._context_free_mean() else 1 + self._context_dim()
-            n = default(self.actor.dim, n_features)
-            if self.candidates_per_context is not None:
-                step = int(np.lcm(step, self.candidates_per_context))
+        spec = self._context_spec()
+        if spec is not None:
+            n, step = spec.default_population(default, self.actor.dim, self.env.num_envs)
         else:
-            n = default(self.actor.dim)
+            n, step = default(self.actor.dim), self.env.num_envs
         n = int(np.ceil(n / step)) * step
         return n if n % 2 == 0 else n + step
 
@@ -540,21 +511,17 @@ class EpisodicAlgorithm(BaseAlgorithm):
         return self.policy.predict(observation, state, episode_start, deterministic=True)
 
     def _predict_contextual(self, observation: Any) -> np.ndarray:
-        vectorized = is_vectorized_observation(observation, self.observation_space)
-        if not vectorized:
-            observation = (
-                {k: np.asarray(v)[None] for k, v in observation.items()}
-                if isinstance(observation, dict)
-                else np.asarray(observation)[None]
-            )
-        n = len(next(iter(observation.values()))) if isinstance(observation, dict) else len(observation)
-        actor = self._predict_actors.get(n)
-        if actor is None:
-            actor = self._predict_actors[n] = BatchedActor(self.actor, n)
-        actor.set_all(self.search.mean_for(self.contexts_of(observation)))
-        policy_obs = observation if self.obs_normalizer is None else self.obs_normalizer.normalize(observation)
-        actions = actor.act(policy_obs)
-        return actions if vectorized else actions[0]
+        spec = self._context_spec()
+        assert spec is not None
+        return predict_contextual(
+            spec,
+            observation,
+            self.observation_space,
+            self.actor,
+            self._predict_actors,
+            self.search,
+            self.obs_normalizer,
+        )
 
     # ------------------------------------------------------------------ training
     def learn(
@@ -727,172 +694,70 @@ class EpisodicAlgorithm(BaseAlgorithm):
             "criteria fire, or a smaller sigma"
         )
 
-    def _reset_slot(self, slot: int, seed: int) -> Any:
-        assert self.env is not None
-        obs, _info = self.env.env_method("reset", seed=seed, indices=[slot])[0]
-        return obs
-
     def _evaluate_population(
         self, thetas: np.ndarray, callback: BaseCallback, draw_for_context: bool = False
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None:
-        """Play ``n_episodes`` episodes per candidate; return each candidate's mean episode return, its context
-        (when contextual, else None) and, with ``record_step_rewards``, its per-step rewards ``(n, T)`` (the
-        mean over its episodes, zeros after an episode ended; else None).
+        """Play ``n_episodes`` episodes per candidate (with
+        :class:`~sb3_policysearch.episodic.evaluation.PopulationEvaluator`); return each candidate's mean episode
+        return, its context (when contextual, else None) and, with ``record_step_rewards``, its per-step rewards
+        ``(n, T)`` (else None).
 
-        Jobs (candidate, episode) are handed out to env slots as a queue: a slot whose episode ends starts the
-        next job, reset with that job's seed (the same seed for every candidate's ``e``-th episode under common
-        random numbers). With ``draw_for_context``, each group of ``candidates_per_context`` candidates has its own
-        seed, and ``thetas[i]`` is drawn (in place) from the contextual search distribution for the context of its
-        first episode. Returns None
-        when a callback stopped training.
+        With ``draw_for_context``, each group of ``candidates_per_context`` candidates has its own seed, and
+        ``thetas[i]`` is drawn (in place) from the contextual search distribution for the context of its first
+        episode. ``num_timesteps`` counts the playing slots' transitions, ``callback.on_step()`` runs once per
+        VecEnv step. Returns None when a callback stopped training.
         """
         env, batched, rng = self.env, self.batched, self._episode_rng
         assert env is not None and batched is not None and rng is not None
-        n_cand, n_slots = thetas.shape[0], env.num_envs
-        n_jobs = n_cand * self.n_episodes
-        contexts = np.zeros((n_cand, self.search.context_dim)) if draw_for_context else None
-        drawn = np.zeros(n_cand, dtype=bool)
-        if draw_for_context:  # one seed (one context) per group of candidates, shared by their episodes
-            k = self._group_size()
-            group_seeds = rng.integers(0, 2**31 - 1, size=-(-n_cand // k))
-            job_seeds = np.tile(np.repeat(group_seeds, k)[:n_cand], self.n_episodes)
-        elif self.common_random_numbers:
-            episode_seeds = rng.integers(0, 2**31 - 1, size=self.n_episodes)
-            job_seeds = np.repeat(episode_seeds, n_cand)  # job j plays episode j // n_cand
-        else:
-            job_seeds = rng.integers(0, 2**31 - 1, size=n_jobs)
-        job_cand = np.tile(np.arange(n_cand), self.n_episodes)
-        job_returns = np.zeros(n_jobs)
+        assert self.ep_info_buffer is not None
 
-        obs: Any = self._last_obs
-        if isinstance(obs, dict):
-            obs = {k: v.copy() for k, v in obs.items()}
-        else:
-            obs = np.array(obs, copy=True)
-        slot_job = np.full(n_slots, -1)
-        ep_return = np.zeros(n_slots)
-        ep_start = np.zeros(n_slots, dtype=np.int64)  # VecEnv step at which the slot's episode started
-        n_steps = 0
-        record = self.record_step_rewards
-        ep_rewards = np.zeros((n_slots, 256 if record else 0))  # the running episode's rewards, per slot
-        job_rewards: list[np.ndarray] = [np.zeros(0)] * n_jobs
-        all_slots = np.arange(n_slots)
+        def count_steps(n: int) -> None:
+            self.num_timesteps += n
 
-        def start(slot: int, job: int) -> None:
-            first = self._reset_slot(slot, int(job_seeds[job]))
-            check_observations(
-                {k: np.asarray(v)[None] for k, v in first.items()}
-                if isinstance(first, dict)
-                else np.asarray(first)[None],
-                slots=[slot],
-                note=_UNCHANGED,
-            )
-            if isinstance(obs, dict):
-                for k in obs:
-                    obs[k][slot] = first[k]
-            else:
-                obs[slot] = first
-            cand = job_cand[job]
-            if contexts is not None and not drawn[cand]:
-                single = {k: np.asarray(v)[None] for k, v in first.items()} if isinstance(first, dict) else first[None]
-                contexts[cand] = self.contexts_of(single)[0]
-                thetas[cand] = self.search.ask(contexts=contexts[cand : cand + 1])[0]
-                self._check_candidates(thetas[cand : cand + 1], np.array([cand]))
-                drawn[cand] = True
-            batched.set_slot(slot, thetas[cand])
-            slot_job[slot] = job
-            ep_start[slot] = n_steps
-
-        step_cap = resolve_episode_step_cap(env, self.max_episode_steps)
-        oldest_start = 0  # the earliest start of a running episode
-        next_job = 0
-        for slot in range(min(n_slots, n_jobs)):
-            start(slot, next_job)
-            next_job += 1
-        n_finished = 0
-        n_active = int((slot_job >= 0).sum())
-        episodes = self.ep_info_buffer
-        assert episodes is not None
-        normalizer = self.obs_normalizer
-        while n_finished < n_jobs:
-            try:
-                if normalizer is None:
-                    actions = batched.act(obs)
-                else:
-                    actions = batched.act(normalizer.normalize(obs))
-                    normalizer.accumulate(obs, None if n_active == n_slots else slot_job >= 0)
-            except NonFiniteActionError as exc:
-                self._raise_non_finite_actions(exc, slot_job, job_cand, thetas)
-            obs, rewards, dones, infos = env.step(actions)
-            check_observations(obs, note=_UNCHANGED)
-            check_rewards(rewards, note=_UNCHANGED)
-            self.num_timesteps += n_active
-            n_steps += 1
-            if n_steps - oldest_start >= step_cap:
-                endless = np.flatnonzero((slot_job >= 0) & ~dones & (n_steps - ep_start >= step_cap))
-                if endless.size:
-                    slot = int(endless[0])
-                    raise endless_episode_error(slot, n_steps - int(ep_start[slot]), step_cap, self.max_episode_steps)
-            ep_return += rewards  # idle slots accumulate too: their entries are reset before they are read
-            if record:
-                t = n_steps - 1 - ep_start
-                if t.max() >= ep_rewards.shape[1]:
-                    ep_rewards = np.concatenate([ep_rewards, np.zeros_like(ep_rewards)], axis=1)
-                ep_rewards[all_slots, t] = rewards
+        def on_step(step_locals: dict[str, Any]) -> bool:
             # what SB3 callbacks read from ``self.locals`` (cheaper than handing over ``locals()`` each step)
-            callback.update_locals(
-                {"self": self, "actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
-            )
-            if not callback.on_step():
-                return None
-            if not dones.any():
-                continue
-            for done_slot in np.flatnonzero(dones & (slot_job >= 0)):
-                slot = int(done_slot)
-                job_returns[slot_job[slot]] = ep_return[slot]
-                if record:
-                    job_rewards[slot_job[slot]] = ep_rewards[slot, : n_steps - int(ep_start[slot])].copy()
-                elapsed = (time.time_ns() - self.start_time) / 1e9
-                episodes.append({"r": float(ep_return[slot]), "l": n_steps - int(ep_start[slot]), "t": elapsed})
-                n_finished += 1
-                ep_return[slot] = 0.0
-                if next_job < n_jobs:
-                    start(slot, next_job)
-                    next_job += 1
-                else:
-                    slot_job[slot] = -1
-                    n_active -= 1
-            oldest_start = int(ep_start[slot_job >= 0].min()) if n_active else n_steps
-        self._last_obs = obs
-        step_rewards = None
-        if record:
-            padded = np.zeros((n_jobs, max(len(r) for r in job_rewards)))
-            for job, r in enumerate(job_rewards):
-                padded[job, : len(r)] = r
-            step_rewards = padded.reshape(self.n_episodes, n_cand, -1).mean(axis=0)
-        return job_returns.reshape(self.n_episodes, n_cand).mean(axis=0), contexts, step_rewards
+            callback.update_locals({"self": self, **step_locals})
+            return callback.on_step()
 
-    def _raise_non_finite_actions(
-        self, exc: NonFiniteActionError, slot_job: np.ndarray, job_cand: np.ndarray, thetas: np.ndarray
-    ) -> NoReturn:
-        """Re-raise NaN actions with the candidates that produced them and the optimizer's state.
+        evaluator = PopulationEvaluator(
+            env,
+            batched,
+            n_episodes=self.n_episodes,
+            common_random_numbers=self.common_random_numbers,
+            normalizer=self.obs_normalizer,
+            episodes=self.ep_info_buffer,
+            successes=self.ep_success_buffer,
+            start_time=self.start_time,
+            describe_search=lambda: describe_search(self.search),
+            count_steps=count_steps,
+            on_step=on_step,
+            record_step_rewards=self.record_step_rewards,
+            max_episode_steps=self.max_episode_steps,
+        )
+        result = evaluator.evaluate(thetas, self._last_obs, rng, self._context_draw() if draw_for_context else None)
+        if result is None:
+            return None
+        self._last_obs = result.last_obs
+        return result.returns, result.contexts, result.step_rewards
 
-        :param exc: the batched actor's error (its ``slots``).
-        :param slot_job: the job of each slot (-1: idle).
-        :param job_cand: the candidate of each job.
-        :param thetas: the generation's candidates.
-        :raises SearchDivergedError: always.
-        """
-        playing = [s for s in exc.slots if slot_job[s] >= 0]
-        slots = playing or exc.slots
-        cands = [int(job_cand[slot_job[s]]) for s in slots if slot_job[s] >= 0]
-        largest = float(np.max(np.abs(thetas[cands]))) if cands else float("nan")
-        raise SearchDivergedError(
-            f"the actor produced NaN actions in VecEnv slots {slots[:10]} (candidates {cands[:10]}, largest "
-            f"|parameter| {largest:.3g}) from finite observations; nothing was sent to the env. The search: "
-            f"{describe_search(self.search)}. Its candidates overflow the policy: pass on_stop='restart' to "
-            "re-initialise the search when its stop() criteria fire, a smaller sigma, or normalize_obs=True"
-        ) from exc
+    def _context_draw(self) -> ContextDraw:
+        """How the evaluation draws contextual candidates: the context of a candidate's first observation, then
+        ``search.ask(contexts=...)`` for it, checked before it reaches the env."""
+        spec = self._context_spec()
+        assert spec is not None
+
+        def draw(first: Any, cand: int) -> tuple[np.ndarray, np.ndarray]:
+            assert spec is not None
+            context = spec.contexts_of(first)[0]
+            theta = self.search.ask(contexts=context[None])[0]
+            self._check_candidates(np.asarray(theta)[None], np.array([cand]))
+            return context, theta
+
+        return ContextDraw(
+            group_size=spec.group_size(int(self.search.population_size)),
+            context_dim=int(self.search.context_dim),
+            draw=draw,
+        )
 
     def _dump_logs(self) -> None:
         elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
@@ -901,6 +766,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self.ep_info_buffer:
             self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
             self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        if self.ep_success_buffer:  # filled from info["is_success"] at episode ends, as SB3 does
+            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
         self.logger.record("time/fps", fps)
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")

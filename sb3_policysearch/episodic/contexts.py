@@ -1,0 +1,194 @@
+"""Contexts of the contextual episodic search, ``pi(theta | c) = N(M phi(c), Sigma)``.
+
+What the engine needs to know about contexts, in one place: how a context is read from a batch of observations
+(a Dict key or a function), its dimension, whether the search mean ignores it (``context_features``), how many
+candidates share one (``candidates_per_context``), what the contextual optimizer is given, how the default
+population is rounded, and how ``predict`` acts with the mean for the context of each observation.
+:class:`ContextSpec` holds the user's choices; the population evaluation draws candidates through it
+(:mod:`sb3_policysearch.episodic.evaluation` asks for a context per candidate and nothing more).
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.utils import is_vectorized_observation
+
+from sb3_policysearch import search
+from sb3_policysearch.common.normalization import ObsNormalizer
+from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+
+__all__ = ["CONTEXT_FEATURES", "ContextSpec", "batch_of_one", "predict_contextual"]
+
+#: the accepted values of ``context_features``
+CONTEXT_FEATURES = ("auto", "linear", "constant")
+
+
+def batch_of_one(observation: Any) -> Any:
+    """A single observation as a batch of one (an array gets a leading axis, a dict each of its entries).
+
+    :param observation: one observation (array or dict of arrays).
+    :return: the batch.
+    """
+    if isinstance(observation, dict):
+        return {k: np.asarray(v)[None] for k, v in observation.items()}
+    return np.asarray(observation)[None]
+
+
+class ContextSpec:
+    """The context choices of a contextual episodic algorithm.
+
+    :param context: the key of a Dict observation or a function from a batch of observations to contexts
+        ``(n, k)``.
+    :param features: ``"auto"``, ``"linear"`` or ``"constant"`` (see ``EpisodicAlgorithm``'s
+        ``context_features``).
+    :param candidates_per_context: candidates that share a reset seed and so a context (None: the default).
+    :param policy_class: the policy class (its ``context_inputs`` decide ``features="auto"``).
+    :param observation_space: the env's observation space.
+    """
+
+    def __init__(
+        self,
+        context: str | Callable[[Any], np.ndarray],
+        features: str,
+        candidates_per_context: int | None,
+        policy_class: type,
+        observation_space: spaces.Space,
+    ):
+        self.context = context
+        self.features = features
+        self.candidates_per_context = candidates_per_context
+        self.policy_class = policy_class
+        self.observation_space = observation_space
+
+    def contexts_of(self, observation: Any) -> np.ndarray:
+        """The contexts of a batch of (raw) observations.
+
+        :param observation: a batch of observations (array or dict of arrays).
+        :return: contexts ``(n, k)``.
+        :raises ValueError: when the context key is not an entry of the observations.
+        """
+        if isinstance(self.context, str):
+            if not isinstance(observation, dict) or self.context not in observation:
+                raise ValueError(
+                    f"context={self.context!r} names no entry of the observations: use a key of the Dict "
+                    "observation space or a function"
+                )
+            value = np.asarray(observation[self.context], dtype=np.float64)
+            return value.reshape(value.shape[0], -1)
+        contexts = np.asarray(self.context(observation), dtype=np.float64)
+        return contexts.reshape(contexts.shape[0], -1)
+
+    def context_free_mean(self) -> bool:
+        """Whether the contextual search mean ignores the context (``features``; with ``"auto"``: when the policy
+        takes the context key as an input itself, as ``GoalErrorPolicy`` does ``desired_goal``).
+
+        :return: True for a mean that is one vector for every context.
+        """
+        if self.features == "auto":
+            return isinstance(self.context, str) and self.context in getattr(self.policy_class, "context_inputs", ())
+        return self.features == "constant"
+
+    def group_size(self, population_size: int) -> int:
+        """Candidates per context: as given, else the whole generation with a context-free mean (the contexts
+        then enter through a value per context only, which needs candidates that share one: the contextual
+        form of common random numbers) and 1 otherwise.
+
+        :param population_size: candidates per generation.
+        :return: the group size.
+        """
+        if self.candidates_per_context is not None:
+            return self.candidates_per_context
+        if self.context_free_mean():
+            return int(population_size)
+        return 1
+
+    def context_dim(self) -> int:
+        """The dimension ``k`` of a context (read from the space for a key, from a sampled observation for a
+        function).
+
+        :return: ``k``.
+        :raises ValueError: when the context key is not a key of the observation space.
+        """
+        space = self.observation_space
+        if isinstance(self.context, str):
+            if not isinstance(space, spaces.Dict) or self.context not in space.spaces:
+                raise ValueError(
+                    f"context={self.context!r} is not a key of the observation space {space}: "
+                    "use one of its Dict keys or a function of the observations"
+                )
+            return int(np.prod(space.spaces[self.context].shape or (1,)))
+        return int(self.contexts_of(batch_of_one(space.sample())).shape[1])
+
+    def n_features(self) -> int:
+        """The length of the mean's features ``phi(c)``: 1 with a context-free mean, else ``1 + k``.
+
+        :return: the feature count.
+        """
+        return 1 if self.context_free_mean() else 1 + self.context_dim()
+
+    def optimizer_kwargs(self, optimizer_class: Any, kwargs: dict[str, Any]) -> dict[str, Any]:
+        """The keyword arguments of the contextual optimizer: those of ``kwargs`` that it accepts, its context
+        dimension, and constant features with a context-free mean.
+
+        :param optimizer_class: the contextual optimizer's class.
+        :param kwargs: the user's ``search_kwargs``.
+        :return: the arguments.
+        """
+        accepted = inspect.signature(optimizer_class.__init__).parameters
+        out = {k: v for k, v in kwargs.items() if k in accepted}
+        out["context_dim"] = self.context_dim()
+        if self.context_free_mean():
+            out["features"] = search.constant_context_features
+        return out
+
+    def default_population(self, default: Callable[[int, int], int], dim: int, n_slots: int) -> tuple[int, int]:
+        """The contextual optimizer's default population for a ``dim``-dimensional search, and the multiple it
+        is rounded up to (the env slots, and the candidates per context when given).
+
+        :param default: the optimizer class's ``default_population_size(dim, n_features)``.
+        :param dim: the search dimension.
+        :param n_slots: env slots.
+        :return: ``(population, step)``.
+        """
+        step = n_slots
+        if self.candidates_per_context is not None:
+            step = int(np.lcm(step, self.candidates_per_context))
+        return int(default(dim, self.n_features())), step
+
+
+def predict_contextual(
+    spec: ContextSpec,
+    observation: Any,
+    observation_space: spaces.Space,
+    actor: ActorParameters,
+    actors: dict[int, BatchedActor],
+    contextual_search: Any,
+    normalizer: ObsNormalizer | None,
+) -> np.ndarray:
+    """Act with the contextual search mean ``M phi(c)`` for the context ``c`` of each observation.
+
+    :param spec: the context choices.
+    :param observation: one observation or a batch.
+    :param observation_space: the env's observation space (to tell one from a batch).
+    :param actor: the actor whose parameters the batched actors take.
+    :param actors: batched actors by batch size (a cache, filled here).
+    :param contextual_search: the contextual optimizer (its ``mean_for(contexts)``).
+    :param normalizer: the observation normaliser, or None.
+    :return: the action(s), one per observation.
+    """
+    vectorized = is_vectorized_observation(observation, observation_space)
+    if not vectorized:
+        observation = batch_of_one(observation)
+    n = len(next(iter(observation.values()))) if isinstance(observation, dict) else len(observation)
+    batched = actors.get(n)
+    if batched is None:
+        batched = actors[n] = BatchedActor(actor, n)
+    batched.set_all(contextual_search.mean_for(spec.contexts_of(observation)))
+    policy_obs = observation if normalizer is None else normalizer.normalize(observation)
+    actions = batched.act(policy_obs)
+    return actions if vectorized else actions[0]

@@ -1,0 +1,361 @@
+"""Population evaluation: play a generation's candidates on a VecEnv, one candidate per env slot.
+
+Candidates in; their mean episode returns, their contexts and their per-step rewards out
+(:class:`PopulationEvaluator`). Jobs ``(candidate, episode)`` are handed out to env slots as a queue: a slot whose
+episode ends starts the next job, reset with that job's seed (:func:`job_seeds`); all slots' actions come from
+one batched forward pass of the :class:`~sb3_policysearch.episodic.actor.BatchedActor`. What comes back from the
+env (observations, rewards, episode lengths) is checked with an error that names the slot and the fix; NaN
+actions never reach the env (:class:`SearchDivergedError`).
+
+Once the queue is empty, the slots whose episodes ended have nothing to play; on the VecEnvs that can step a
+subset of their slots (:func:`~sb3_policysearch.common.vec_env.subset_stepper`: SB3's ``DummyVecEnv`` and the
+package's ``SubsetSubprocVecEnv``) only the playing slots step, so the env executes the steps that are counted
+and no more; other VecEnvs step every slot (the idle slots' transitions are neither counted nor read). Both
+paths give the same returns: each episode starts from a seeded reset and its slot's actions depend on its own
+observations only.
+
+The evaluator knows nothing of the search: a contextual search hands it a :class:`ContextDraw` (it asks for a
+candidate once the context of the candidate's first episode is known), and the engine's hooks count the steps
+and run the callbacks.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NoReturn
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_policysearch.common.episode_buffer import (
+    check_observations,
+    check_rewards,
+    endless_episode_error,
+    resolve_episode_step_cap,
+)
+from sb3_policysearch.common.normalization import ObsNormalizer
+from sb3_policysearch.common.vec_env import SubsetStep, observation_transforms, reset_slot, subset_stepper
+from sb3_policysearch.episodic.actor import BatchedActor, NonFiniteActionError
+
+__all__ = ["UNCHANGED", "ContextDraw", "Evaluation", "PopulationEvaluator", "SearchDivergedError", "job_seeds"]
+
+UNCHANGED = (
+    "Nothing of this generation was committed: the policy, the search distribution and the observation "
+    "statistics are as they were, so training can go on once the env is fixed (model.set_env(...))"
+)
+
+
+class SearchDivergedError(ValueError):
+    """The search distribution produced candidates or actions that cannot be played (NaN, inf, beyond float32),
+    or its update failed numerically."""
+
+
+@dataclass
+class ContextDraw:
+    """How a contextual search draws its candidates during the evaluation.
+
+    :param group_size: candidates that share a reset seed (and so a context).
+    :param context_dim: the context dimension ``k``.
+    :param draw: ``draw(first_observation, candidate) -> (context (k,), theta (dim,))``, called once per
+        candidate with the first observation of its first episode (a batch of one).
+    """
+
+    group_size: int
+    context_dim: int
+    draw: Callable[[Any, int], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class Evaluation:
+    """What a population evaluation gives back.
+
+    :param returns: each candidate's mean episode return ``(n,)``.
+    :param contexts: each candidate's context ``(n, k)`` (contextual search), else None.
+    :param step_rewards: each candidate's per-step rewards ``(n, T)`` (the mean over its episodes, zeros after
+        an episode ended) when recorded, else None.
+    :param last_obs: the VecEnv's observations after the last step (the engine's ``_last_obs``).
+    """
+
+    returns: np.ndarray
+    contexts: np.ndarray | None
+    step_rewards: np.ndarray | None
+    last_obs: Any
+
+
+def job_seeds(
+    rng: np.random.Generator, n_cand: int, n_episodes: int, common_random_numbers: bool, group_size: int | None
+) -> np.ndarray:
+    """The reset seed of each job ``j`` (candidate ``j % n_cand``, episode ``j // n_cand``).
+
+    :param rng: the episode seed generator.
+    :param n_cand: candidates.
+    :param n_episodes: episodes per candidate.
+    :param common_random_numbers: every candidate's ``e``-th episode has the same seed.
+    :param group_size: with a contextual search, one seed (one context) per group of this many candidates,
+        shared by their episodes (None: not contextual).
+    :return: seeds ``(n_cand * n_episodes,)``.
+    """
+    if group_size is not None:
+        group_seeds = rng.integers(0, 2**31 - 1, size=-(-n_cand // group_size))
+        return np.tile(np.repeat(group_seeds, group_size)[:n_cand], n_episodes)
+    if common_random_numbers:
+        episode_seeds = rng.integers(0, 2**31 - 1, size=n_episodes)
+        return np.repeat(episode_seeds, n_cand)  # job j plays episode j // n_cand
+    return rng.integers(0, 2**31 - 1, size=n_cand * n_episodes)
+
+
+class PopulationEvaluator:
+    """Plays ``n_episodes`` episodes per candidate on a VecEnv, one candidate per env slot.
+
+    :param env: the VecEnv.
+    :param batched: the batched actor, one slot per env slot.
+    :param n_episodes: episodes per candidate; its return is the mean over them.
+    :param common_random_numbers: all candidates' ``e``-th episodes share a reset seed.
+    :param normalizer: the observation normaliser (frozen within the generation; it accumulates the
+        observations of the playing slots), or None.
+    :param episodes: where each finished episode's ``{"r", "l", "t"}`` goes (SB3's ``ep_info_buffer``).
+    :param successes: where ``info["is_success"]`` of each finished episode goes (SB3's ``ep_success_buffer``),
+        or None.
+    :param start_time: ``time.time_ns()`` at the start of ``learn`` (the episodes' ``"t"``).
+    :param describe_search: one line on the search's state, for error messages.
+    :param count_steps: called after each VecEnv step with the transitions it counted (the playing slots).
+    :param on_step: called once per VecEnv step with ``actions``, ``new_obs``, ``rewards``, ``dones`` and
+        ``infos``; returning False stops the evaluation (it then returns None).
+    :param record_step_rewards: keep each episode's reward sequence (``Evaluation.step_rewards``).
+    :param max_episode_steps: the most steps an episode may take (None: the env's time limit, else 100_000).
+    :param subset_stepping: step only the playing slots where the VecEnv can (False: every slot steps, the
+        plain path).
+    """
+
+    def __init__(
+        self,
+        env: VecEnv,
+        batched: BatchedActor,
+        *,
+        n_episodes: int,
+        common_random_numbers: bool,
+        normalizer: ObsNormalizer | None,
+        episodes: Any,
+        successes: Any,
+        start_time: float,
+        describe_search: Callable[[], str],
+        count_steps: Callable[[int], None],
+        on_step: Callable[[dict[str, Any]], bool],
+        record_step_rewards: bool = False,
+        max_episode_steps: int | None = None,
+        subset_stepping: bool = True,
+    ):
+        self.env = env
+        self.batched = batched
+        self.n_episodes = int(n_episodes)
+        self.common_random_numbers = bool(common_random_numbers)
+        self.normalizer = normalizer
+        self.episodes = episodes
+        self.successes = successes
+        self.start_time = start_time
+        self.describe_search = describe_search
+        self.count_steps = count_steps
+        self.on_step = on_step
+        self.record_step_rewards = bool(record_step_rewards)
+        self.max_episode_steps = max_episode_steps
+        self._transforms = observation_transforms(env)
+        self._subset_step: SubsetStep | None = subset_stepper(env) if subset_stepping else None
+
+    def reset_slot(self, slot: int, seed: int) -> Any:
+        """Reset one slot with a seed.
+
+        :param slot: the slot.
+        :param seed: its reset seed.
+        :return: its first observation, as the VecEnv's wrappers hand it on.
+        """
+        return reset_slot(self.env, slot, seed, self._transforms)
+
+    def evaluate(
+        self, thetas: np.ndarray, obs: Any, rng: np.random.Generator, draw: ContextDraw | None = None
+    ) -> Evaluation | None:
+        """Play the candidates' episodes.
+
+        With ``draw`` (a contextual search), each group of ``draw.group_size`` candidates has its own reset seed,
+        and ``thetas[i]`` is drawn (in place) for the context of candidate ``i``'s first episode.
+
+        :param thetas: the candidates ``(n, dim)``.
+        :param obs: the VecEnv's current observations (copied, not changed).
+        :param rng: the episode seed generator.
+        :param draw: the contextual search's drawer, or None.
+        :return: the evaluation, or None when ``on_step`` stopped it.
+        """
+        env, batched = self.env, self.batched
+        n_cand, n_slots = thetas.shape[0], env.num_envs
+        n_jobs = n_cand * self.n_episodes
+        contexts = np.zeros((n_cand, draw.context_dim)) if draw is not None else None
+        drawn = np.zeros(n_cand, dtype=bool)
+        seeds = job_seeds(
+            rng, n_cand, self.n_episodes, self.common_random_numbers, None if draw is None else draw.group_size
+        )
+        job_cand = np.tile(np.arange(n_cand), self.n_episodes)
+        job_returns = np.zeros(n_jobs)
+
+        if isinstance(obs, dict):
+            obs = {k: v.copy() for k, v in obs.items()}
+        else:
+            obs = np.array(obs, copy=True)
+        slot_job = np.full(n_slots, -1)
+        ep_return = np.zeros(n_slots)
+        ep_start = np.zeros(n_slots, dtype=np.int64)  # VecEnv step at which the slot's episode started
+        n_steps = 0
+        record = self.record_step_rewards
+        ep_rewards = np.zeros((n_slots, 256 if record else 0))  # the running episode's rewards, per slot
+        job_rewards: list[np.ndarray] = [np.zeros(0)] * n_jobs
+        all_slots = np.arange(n_slots)
+
+        def start(slot: int, job: int) -> None:
+            first = self.reset_slot(slot, int(seeds[job]))
+            check_observations(
+                {k: np.asarray(v)[None] for k, v in first.items()}
+                if isinstance(first, dict)
+                else np.asarray(first)[None],
+                slots=[slot],
+                note=UNCHANGED,
+            )
+            if isinstance(obs, dict):
+                for k in obs:
+                    obs[k][slot] = first[k]
+            else:
+                obs[slot] = first
+            cand = job_cand[job]
+            if draw is not None and contexts is not None and not drawn[cand]:
+                single = {k: np.asarray(v)[None] for k, v in first.items()} if isinstance(first, dict) else first[None]
+                contexts[cand], thetas[cand] = draw.draw(single, int(cand))
+                drawn[cand] = True
+            batched.set_slot(slot, thetas[cand])
+            slot_job[slot] = job
+            ep_start[slot] = n_steps
+
+        step_cap = resolve_episode_step_cap(env, self.max_episode_steps)
+        oldest_start = 0  # the earliest start of a running episode
+        next_job = 0
+        for slot in range(min(n_slots, n_jobs)):
+            start(slot, next_job)
+            next_job += 1
+        n_finished = 0
+        n_active = int((slot_job >= 0).sum())
+        episodes, successes = self.episodes, self.successes
+        normalizer = self.normalizer
+        while n_finished < n_jobs:
+            try:
+                if normalizer is None:
+                    actions = batched.act(obs)
+                else:
+                    actions = batched.act(normalizer.normalize(obs))
+                    normalizer.accumulate(obs, None if n_active == n_slots else slot_job >= 0)
+            except NonFiniteActionError as exc:
+                self._raise_non_finite_actions(exc, slot_job, job_cand, thetas)
+            if self._subset_step is None or n_active == n_slots:
+                obs, rewards, dones, infos = env.step(actions)
+                check_observations(obs, note=UNCHANGED)
+            else:
+                obs, rewards, dones, infos = self._step_playing(obs, actions, np.flatnonzero(slot_job >= 0))
+            check_rewards(rewards, note=UNCHANGED)
+            self.count_steps(n_active)
+            n_steps += 1
+            if n_steps - oldest_start >= step_cap:
+                endless = np.flatnonzero((slot_job >= 0) & ~dones & (n_steps - ep_start >= step_cap))
+                if endless.size:
+                    slot = int(endless[0])
+                    raise endless_episode_error(slot, n_steps - int(ep_start[slot]), step_cap, self.max_episode_steps)
+            ep_return += rewards  # idle slots accumulate too: their entries are reset before they are read
+            if record:
+                t = n_steps - 1 - ep_start
+                if t.max() >= ep_rewards.shape[1]:
+                    ep_rewards = np.concatenate([ep_rewards, np.zeros_like(ep_rewards)], axis=1)
+                ep_rewards[all_slots, t] = rewards
+            if not self.on_step(
+                {"actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
+            ):
+                return None
+            if not dones.any():
+                continue
+            for done_slot in np.flatnonzero(dones & (slot_job >= 0)):
+                slot = int(done_slot)
+                job_returns[slot_job[slot]] = ep_return[slot]
+                if record:
+                    job_rewards[slot_job[slot]] = ep_rewards[slot, : n_steps - int(ep_start[slot])].copy()
+                elapsed = (time.time_ns() - self.start_time) / 1e9
+                episodes.append({"r": float(ep_return[slot]), "l": n_steps - int(ep_start[slot]), "t": elapsed})
+                if successes is not None:
+                    success = infos[slot].get("is_success")
+                    if success is not None:
+                        successes.append(success)
+                n_finished += 1
+                ep_return[slot] = 0.0
+                if next_job < n_jobs:
+                    start(slot, next_job)
+                    next_job += 1
+                else:
+                    slot_job[slot] = -1
+                    n_active -= 1
+            oldest_start = int(ep_start[slot_job >= 0].min()) if n_active else n_steps
+        step_rewards = None
+        if record:
+            padded = np.zeros((n_jobs, max(len(r) for r in job_rewards)))
+            for job, r in enumerate(job_rewards):
+                padded[job, : len(r)] = r
+            step_rewards = padded.reshape(self.n_episodes, n_cand, -1).mean(axis=0)
+        returns = job_returns.reshape(self.n_episodes, n_cand).mean(axis=0)
+        return Evaluation(returns=returns, contexts=contexts, step_rewards=step_rewards, last_obs=obs)
+
+    def _step_playing(
+        self, obs: Any, actions: np.ndarray, playing: np.ndarray
+    ) -> tuple[Any, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """Step the playing slots only; the idle slots keep their observations, with reward 0, not done and an
+        empty info.
+
+        :param obs: the observations of every slot before the step.
+        :param actions: the actions of every slot.
+        :param playing: the playing slots.
+        :return: observations, rewards, dones and infos of every slot, as ``VecEnv.step`` gives them.
+        """
+        assert self._subset_step is not None
+        sub_obs, sub_rewards, sub_dones, sub_infos = self._subset_step(actions, playing)
+        check_observations(sub_obs, slots=playing, note=UNCHANGED)  # type: ignore[arg-type]
+        n_slots = self.env.num_envs
+        if isinstance(obs, dict):
+            assert isinstance(sub_obs, dict)
+            obs = {k: v.copy() for k, v in obs.items()}
+            for k in obs:
+                obs[k][playing] = sub_obs[k]
+        else:
+            obs = obs.copy()
+            obs[playing] = sub_obs
+        rewards = np.zeros(n_slots, dtype=sub_rewards.dtype)
+        rewards[playing] = sub_rewards
+        dones = np.zeros(n_slots, dtype=bool)
+        dones[playing] = sub_dones
+        infos: list[dict[str, Any]] = [{} for _ in range(n_slots)]
+        for slot, info in zip(playing, sub_infos, strict=True):
+            infos[int(slot)] = info
+        return obs, rewards, dones, infos
+
+    def _raise_non_finite_actions(
+        self, exc: NonFiniteActionError, slot_job: np.ndarray, job_cand: np.ndarray, thetas: np.ndarray
+    ) -> NoReturn:
+        """Re-raise NaN actions with the candidates that produced them and the optimizer's state.
+
+        :param exc: the batched actor's error (its ``slots``).
+        :param slot_job: the job of each slot (-1: idle).
+        :param job_cand: the candidate of each job.
+        :param thetas: the generation's candidates.
+        :raises SearchDivergedError: always.
+        """
+        playing = [s for s in exc.slots if slot_job[s] >= 0]
+        slots = playing or exc.slots
+        cands = [int(job_cand[slot_job[s]]) for s in slots if slot_job[s] >= 0]
+        largest = float(np.max(np.abs(thetas[cands]))) if cands else float("nan")
+        raise SearchDivergedError(
+            f"the actor produced NaN actions in VecEnv slots {slots[:10]} (candidates {cands[:10]}, largest "
+            f"|parameter| {largest:.3g}) from finite observations; nothing was sent to the env. The search: "
+            f"{self.describe_search()}. Its candidates overflow the policy: pass on_stop='restart' to "
+            "re-initialise the search when its stop() criteria fire, a smaller sigma, or normalize_obs=True"
+        ) from exc
