@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import base64
 import collections
 import io
 import json
-import pickle
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +17,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_policysearch import ALGORITHMS, MORE, REPS, EpisodicAlgorithm
 from sb3_policysearch.common.safe_state import STATE_ENTRY, decode, encode
 from sb3_policysearch.hub import UnsafeCheckpointError, load_checkpoint
-from tests.test_episodic import fetch_env
+from tests.helpers import Payload as _Payload
+from tests.helpers import crafted_data as _crafted_data
+from tests.helpers import fetch_env
+from tests.helpers import rewrite as _rewrite
 
 ACTION_BASED_KWARGS = {"trpo": {"n_steps": 64}, "nac": {"n_steps": 64}}
 
@@ -123,32 +123,6 @@ def test_codec_generator_continues_the_same_stream():
 def test_decode_refuses_what_a_checkpoint_may_not_hold(blob, message):
     with pytest.raises(ValueError, match=message):
         decode(blob)
-
-
-class _Payload:
-    """Unpickling this creates ``marker``: a stand-in for any code a crafted file could run."""
-
-    def __init__(self, marker: Path):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return (open, (self.marker, "w"))
-
-
-def _rewrite(path: Path, target: Path, replace: dict[str, bytes], drop: tuple[str, ...] = ()) -> None:
-    with zipfile.ZipFile(path) as source, zipfile.ZipFile(target, "w") as out:
-        for info in source.infolist():
-            if info.filename in drop:
-                continue
-            out.writestr(info.filename, replace.get(info.filename, source.read(info.filename)))
-
-
-def _crafted_data(path: Path, marker: Path) -> bytes:
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data"))
-    blob = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
-    data["policy_class"] = {":type:": "<class 'type'>", ":serialized:": blob}
-    return json.dumps(data).encode()
 
 
 def test_crafted_zip_runs_code_under_sb3_load_and_none_under_load_checkpoint(tmp_path):

@@ -23,7 +23,7 @@ from sb3_policysearch import CEM, TRPO
 from sb3_policysearch.common import checkpoint
 from sb3_policysearch.common.checkpoint import CheckpointTooLargeError, load_checkpoint
 from sb3_policysearch.common.safe_state import STATE_ENTRY, decode, encode
-from tests.test_checkpoint import _rewrite
+from tests.helpers import rewrite as _rewrite
 
 MiB = 2**20
 

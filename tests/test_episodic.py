@@ -16,12 +16,15 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from sb3_policysearch import CEM, MORE, PGPE, REPS, RWR, LinearPolicy
-from sb3_policysearch.envs import ensure_registered
+from sb3_policysearch import ALGORITHMS, CEM, MORE, PGPE, REPS, RWR, EpisodicAlgorithm, LinearPolicy
 from sb3_policysearch.episodic.actor import BatchedActor
 from tests.envs import PointEnv, TupleObsEnv
+from tests.helpers import fetch_env
 
-ALGOS = [CEM, PGPE, REPS, RWR, MORE]
+#: every episodic algorithm of the registry
+ALGOS = sorted((c for c in ALGORITHMS.values() if issubclass(c, EpisodicAlgorithm)), key=lambda c: c.__name__)
+#: the save/load continuation runs each with common random numbers, and without for those that pool generations
+SAVE_LOAD_CASES = [(algo, True) for algo in ALGOS] + [(algo, False) for algo in (CEM, REPS, MORE)]
 
 
 class LinearExtractor(BaseFeaturesExtractor):
@@ -33,11 +36,6 @@ class LinearExtractor(BaseFeaturesExtractor):
 
     def forward(self, obs):
         return self.net(obs)
-
-
-def fetch_env(n_envs):
-    ensure_registered("FetchReachDense-v4")
-    return make_vec_env("FetchReachDense-v4", n_envs=n_envs, seed=0)
 
 
 FORWARD_CASES = [
@@ -117,8 +115,7 @@ def test_actor_excludes_value_head_and_log_std_and_init_policy_is_copied():
     assert np.abs(ppo.predict(obs, deterministic=True)[0]).sum() > 0
 
 
-@pytest.mark.parametrize("algo", ALGOS)
-@pytest.mark.parametrize("crn", [True, False])
+@pytest.mark.parametrize("algo,crn", SAVE_LOAD_CASES, ids=[f"{a.__name__}-crn{c}" for a, c in SAVE_LOAD_CASES])
 def test_save_load_learn_continues_exactly(algo, crn, tmp_path):
     def make():
         return make_vec_env("InvertedPendulum-v5", n_envs=3, seed=0)

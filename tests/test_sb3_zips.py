@@ -22,7 +22,8 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 from sb3_policysearch import load_checkpoint
 from sb3_policysearch.common.checkpoint import UnsafeCheckpointError
-from tests.test_checkpoint import _Payload, _rewrite
+from tests.helpers import Payload as _Payload
+from tests.helpers import rewrite as _rewrite
 
 CASES = {
     "ppo": (PPO, "Pendulum-v1", {"n_steps": 64, "batch_size": 32, "n_epochs": 2}),

@@ -259,7 +259,8 @@ def test_load_from_hub_names_a_missing_model(tmp_path):
 
 def test_download_writes_the_model_anew(tmp_path):
     from sb3_policysearch import CEM
-    from tests.test_checkpoint import _crafted_data, _rewrite
+    from tests.helpers import crafted_data as _crafted_data
+    from tests.helpers import rewrite as _rewrite
 
     env = make_vec_env(ENV, n_envs=2, seed=0)
     CEM("LinearPolicy", env, seed=0).learn(500).save(tmp_path / "honest.zip")

@@ -83,7 +83,9 @@ class _Moments:
 
 
 class ObsNormalizer:
-    """Normalises Box observations, or every Box entry of a Dict observation.
+    """Normalises Box observations, or every Box entry of a Dict observation; what is not a Box (Discrete,
+    MultiDiscrete and MultiBinary observations or entries, which the policy one-hot encodes itself) passes
+    through unchanged.
 
     :param observation_space: the observation space.
     :param clip: clip normalised observations to ``[-clip, clip]``.
@@ -107,8 +109,13 @@ class ObsNormalizer:
         elif isinstance(observation_space, spaces.Dict):
             shapes = {k: s.shape for k, s in observation_space.spaces.items() if isinstance(s, spaces.Box)}
             self.keys = list(shapes)
+        elif isinstance(observation_space, (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)):
+            self.keys, shapes = [], {}  # categorical: nothing to normalise
         else:
-            raise ValueError(f"normalize_obs needs a Box or Dict observation space, got {observation_space}")
+            raise ValueError(
+                f"normalize_obs cannot normalise the observation space {observation_space}: use a Box, Discrete, "
+                "MultiDiscrete, MultiBinary or Dict observation space, or normalize_obs=False"
+            )
         self.moments = {k: _Moments(tuple(shapes[k])) for k in self.keys}
         for group in shared:
             missing = [k for k in group if k not in self.moments]
@@ -139,6 +146,8 @@ class ObsNormalizer:
         """
         if self.keys == [None]:
             return self._normalize_array(obs, None)
+        if not self.keys:
+            return obs
         out = dict(obs)
         for k in self.keys:
             out[k] = self._normalize_array(obs[k], k)
@@ -174,5 +183,5 @@ class ObsNormalizer:
 
     @property
     def count(self) -> float:
-        """Number of observations merged so far."""
-        return self.moments[self.keys[0]].count
+        """Number of observations merged so far (0 when there is nothing to normalise)."""
+        return self.moments[self.keys[0]].count if self.keys else 0.0

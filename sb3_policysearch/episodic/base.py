@@ -42,7 +42,6 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
-from sb3_policysearch import search
 from sb3_policysearch.common.checkpoint import save_with_state
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.common.vec_env import OBSERVATION_TRANSFORMS
@@ -50,6 +49,12 @@ from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
 from sb3_policysearch.episodic.contexts import CONTEXT_FEATURES, ContextSpec, predict_contextual
 from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError
+from sb3_policysearch.episodic.hyperparameters import (
+    apply_schedules,
+    check_schedules,
+    merge_search_kwargs,
+    optimizer_kwargs,
+)
 from sb3_policysearch.multiagent import ParameterSharingVecEnv
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
@@ -144,7 +149,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         except when ``init_policy`` is given (its weights expect raw observations).
     :param init_policy: an SB3 policy or algorithm (e.g. a trained PPO) whose policy class, architecture and
         weights are copied; the search starts at its actor parameters.
-    :param search_kwargs: hyperparameters of the search optimizer.
+    :param search_kwargs: hyperparameters of the search optimizer, beside (or instead of) the subclass's named
+        arguments; a value given both ways, differently, is refused, and so is one the optimizer that is built
+        does not take (e.g. ``diagonal`` with ``context=...``).
     :param context: makes the search contextual, ``pi(theta | c) = N(M phi(c), Sigma)``: the key of a Dict
         observation (e.g. ``"desired_goal"``) or a function from a batch of observations to contexts ``(n, k)``.
         The context is read from each episode's first observation, and the candidate is drawn for it; each
@@ -176,11 +183,18 @@ class EpisodicAlgorithm(BaseAlgorithm):
         on; ``"restart"`` re-initialises the search distribution (CMA-ES: its IPOP restart, twice the
         population; the others: the initial mean and ``sigma``; counted in ``train/search_restarts``);
         ``"stop"`` ends ``learn`` after that generation.
+    :param _search_hyperparameters: the subclass's named hyperparameters of its optimizer (merged with
+        ``search_kwargs``).
     """
 
-    optimizer_name: ClassVar[str] = ""
-    #: registry name of the contextual optimizer used with ``context=...`` ("" when there is none)
-    contextual_optimizer_name: ClassVar[str] = ""
+    #: the search optimizer class (a subclass sets it)
+    optimizer_class: ClassVar[type[Any] | None] = None
+    #: the contextual optimizer class used with ``context=...`` (None: the algorithm has no contextual form)
+    contextual_optimizer_class: ClassVar[type[Any] | None] = None
+    #: the hyperparameters that may be SB3 schedules of the progress remaining (the optimizer's step sizes)
+    schedulable: ClassVar[tuple[str, ...]] = ()
+    #: the hyperparameters the user set (a named argument off its default, or a ``search_kwargs`` entry)
+    _explicit_search_keys: list[str] | tuple[str, ...] = ()
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "LinearPolicy": LinearPolicy,
         "GoalErrorPolicy": GoalErrorPolicy,
@@ -216,6 +230,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         _init_setup_model: bool = True,
         max_episode_steps: int | None = None,
         on_stop: str = "warn",
+        _search_hyperparameters: dict[str, Any] | None = None,
     ):
         if isinstance(init_policy, BaseAlgorithm):
             init_policy = init_policy.policy
@@ -257,7 +272,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.n_episodes = int(n_episodes)
         self.common_random_numbers = bool(common_random_numbers)
         self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
-        self.search_kwargs = dict(search_kwargs or {})
+        self.search_kwargs, self._explicit_search_keys = merge_search_kwargs(
+            type(self), _search_hyperparameters or {}, search_kwargs
+        )
+        check_schedules(type(self).__name__, self.schedulable, self.search_kwargs)
         self.context = context
         if context_features not in CONTEXT_FEATURES:
             raise ValueError(f"context_features must be 'auto', 'linear' or 'constant', got {context_features!r}")
@@ -265,8 +283,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if candidates_per_context is not None and candidates_per_context < 1:
             raise ValueError(f"candidates_per_context must be >= 1, got {candidates_per_context}")
         self.candidates_per_context = candidates_per_context
-        if context is not None and not self.contextual_optimizer_name:
-            raise ValueError(f"{type(self).__name__} has no contextual form: use REPS for context=...")
+        if context is not None and self.contextual_optimizer_class is None:
+            raise ValueError(f"{type(self).__name__} has no contextual form: use REPS or MORE for context=...")
+        # refuse hyperparameters the optimizer to be built does not take before anything is built
+        optimizer_kwargs(type(self).__name__, self._optimizer_class(), self.search_kwargs, self._explicit_search_keys)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.on_stop = on_stop
         self.n_search_restarts = 0
@@ -353,23 +373,29 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :param population_size: its population (None: ``self.population_size``, else the default).
         :return: the optimizer.
         """
-        name, kwargs = self.optimizer_name, dict(self.search_kwargs)
+        optimizer_class = self._optimizer_class()
+        kwargs = optimizer_kwargs(type(self).__name__, optimizer_class, self.search_kwargs, self._explicit_search_keys)
         spec = self._context_spec()
         if spec is not None:
-            name = self.contextual_optimizer_name
-            kwargs = spec.optimizer_kwargs(search.REGISTRY[name], kwargs)
-        elif "generation_offsets" in inspect.signature(search.REGISTRY[name].__init__).parameters:
+            kwargs.update(spec.optimizer_kwargs())
+        elif "generation_offsets" in inspect.signature(optimizer_class).parameters:
             # under common random numbers returns compare within a generation only
-            kwargs.setdefault("generation_offsets", self.common_random_numbers)
-        return search.make(
-            name,
+            kwargs["generation_offsets"] = self.common_random_numbers
+        return optimizer_class(
             self.actor.dim,
             mean=mean,
             sigma=self.sigma,
             seed=seed,
-            population_size=population_size or self.population_size or self._default_population(name),
+            population_size=population_size or self.population_size or self._default_population(optimizer_class),
             **kwargs,
         )
+
+    def _optimizer_class(self) -> type[Any]:
+        """The optimizer class this model builds: the contextual form with ``context=...``."""
+        optimizer_class = self.optimizer_class if self.context is None else self.contextual_optimizer_class
+        if optimizer_class is None:
+            raise TypeError(f"{type(self).__name__} names no optimizer_class (a subclass of EpisodicAlgorithm sets it)")
+        return optimizer_class
 
     # ------------------------------------------------------------------ contexts
     def _context_spec(self) -> ContextSpec | None:
@@ -410,10 +436,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         assert spec is not None, "a context dimension needs context=..."
         return spec.context_dim()
 
-    def _default_population(self, name: str) -> int | None:
+    def _default_population(self, optimizer_class: type[Any]) -> int | None:
         """The optimizer's default population, rounded up to a multiple of the env slots (and of the candidates
         per context when contextual; even), so that the last round of a generation does not leave slots idle."""
-        default = getattr(search.REGISTRY[name], "default_population_size", None)
+        default = getattr(optimizer_class, "default_population_size", None)
         if default is None or self.env is None:
             return None
         spec = self._context_spec()
@@ -504,6 +530,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :param deterministic: ignored: episodic policies act deterministically.
         :return: the action(s) and ``None``.
         """
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            raise ValueError(
+                "predict() got a tuple (obs, info) instead of an observation: you are probably mixing Gym API with "
+                "SB3 VecEnv API: `obs, info = env.reset()` (Gymnasium) vs `obs = vec_env.reset()` (SB3 VecEnv); "
+                "pass the observation alone"
+            )
         if self.context is not None:
             return self._predict_contextual(observation), None
         if self.obs_normalizer is not None:
@@ -535,9 +567,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
     ) -> SelfEpisodic:
         """Run generations (explore, evaluate, update) until ``total_timesteps`` transitions were played.
 
-        A generation in progress is always completed. ``callback.on_step()`` is called once per VecEnv step;
-        returning ``False`` stops training at once (the unfinished generation is dropped). With
-        ``on_stop="stop"``, training ends after the generation at which the optimizer's ``stop()`` fired.
+        A generation in progress is always completed, so ``learn(n)`` may play more than ``n`` transitions (up to
+        one generation: ``population_size * n_episodes`` episodes). ``callback.on_step()`` is called once per
+        VecEnv step; returning ``False`` stops training at once (the unfinished generation is dropped, nothing of
+        it is committed). With ``on_stop="stop"``, training ends after the generation at which the optimizer's
+        ``stop()`` fired. Scheduled hyperparameters (:attr:`schedulable`) take their value at SB3's progress
+        remaining before each generation, and are logged as ``train/<name>``.
 
         :param total_timesteps: environment transitions to train for.
         :param callback: SB3 callback(s).
@@ -547,6 +582,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :param progress_bar: show a progress bar (needs tqdm and rich).
         :return: the trained model.
         """
+        if self.env is None:
+            raise ValueError(
+                f"this {type(self).__name__} has no env (a model loaded without one): call model.set_env(env) "
+                f"before learn(), or load it with {type(self).__name__}.load(path, env=env)"
+            )
         total_timesteps, cb = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
@@ -556,10 +596,15 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._make_batched()
         self._stop_requested = False
         while self.num_timesteps < total_timesteps:
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            for key, value in apply_schedules(
+                self.search, self.search_kwargs, self._current_progress_remaining
+            ).items():
+                self.logger.record(f"train/{key}", value)
             if not self._train_generation(cb):
                 break
             if self._stop_requested or (log_interval is not None and self.n_generations % log_interval == 0):
-                self._dump_logs()
+                self.dump_logs()
             if self._stop_requested:
                 break
         cb.on_training_end()
@@ -759,7 +804,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
             draw=draw,
         )
 
-    def _dump_logs(self) -> None:
+    def dump_logs(self) -> None:
+        """Write the logs (what SB3's ``LogEveryNTimesteps`` callback calls): generations, episode return, length and
+        success rate over the last ``stats_window_size`` episodes, fps, time and timesteps."""
         elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
         fps = int((self.num_timesteps - self._num_timesteps_at_start) / elapsed)
         self.logger.record("time/generations", self.n_generations, exclude="tensorboard")

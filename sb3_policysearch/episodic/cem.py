@@ -7,8 +7,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_policysearch import search
 from sb3_policysearch.episodic.base import EpisodicAlgorithm
 
 __all__ = ["CEM"]
@@ -17,6 +18,9 @@ __all__ = ["CEM"]
 class CEM(EpisodicAlgorithm):
     """Cross-entropy method in the parameter space of an SB3 policy (update:
     :class:`sb3_policysearch.search.CEMOptimizer`).
+
+    Its step size ``smoothing`` may also be an SB3 schedule of the progress
+    remaining (a function of 1 -> 0 over ``learn``), evaluated before each generation.
 
     :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
     :param env: env, VecEnv or env id.
@@ -31,7 +35,8 @@ class CEM(EpisodicAlgorithm):
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
-    optimizer_name = "cem"
+    optimizer_class = search.CEMOptimizer
+    schedulable = ("smoothing",)
 
     def __init__(
         self,
@@ -41,7 +46,7 @@ class CEM(EpisodicAlgorithm):
         population_size: int | None = None,
         elite_fraction: float = 0.25,
         diagonal: bool | None = None,
-        smoothing: float = 0.0,
+        smoothing: float | Schedule = 0.0,
         extra_noise: float = 0.3,
         noise_decay: float = 0.98,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
@@ -55,7 +60,7 @@ class CEM(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(
+            _search_hyperparameters=dict(
                 elite_fraction=elite_fraction,
                 diagonal=diagonal,
                 smoothing=smoothing,

@@ -7,8 +7,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_policysearch import search
 from sb3_policysearch.episodic.base import EpisodicAlgorithm
 
 __all__ = ["CMAES", "TRCMAES"]
@@ -32,7 +33,8 @@ class CMAES(EpisodicAlgorithm):
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
-    optimizer_name = "cmaes"
+    optimizer_class = search.CMAESOptimizer
+    schedulable = ()
 
     def __init__(
         self,
@@ -54,7 +56,7 @@ class CMAES(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(active=active, separable=separable, restarts=restarts),
+            _search_hyperparameters=dict(active=active, separable=separable, restarts=restarts),
             device=device,
             _init_setup_model=_init_setup_model,
             **kwargs,
@@ -65,6 +67,9 @@ class TRCMAES(EpisodicAlgorithm):
     """Trust-region CMA-ES in the parameter space of an SB3 policy: CMA-ES's mean, shape and step-size updates as
     weighted maximum likelihood, each under its own KL bound (update: :class:`sb3_policysearch.search.
     TRCMAESOptimizer`).
+
+    Its step sizes ``epsilon_mean``, ``epsilon_cov``, ``epsilon_sigma`` may also be SB3 schedules of the progress
+    remaining (a function of 1 -> 0 over ``learn``), evaluated before each generation.
 
     :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
     :param env: env, VecEnv or env id.
@@ -88,7 +93,8 @@ class TRCMAES(EpisodicAlgorithm):
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
-    optimizer_name = "trcmaes"
+    optimizer_class = search.TRCMAESOptimizer
+    schedulable = ("epsilon_mean", "epsilon_cov", "epsilon_sigma")
 
     def __init__(
         self,
@@ -96,9 +102,9 @@ class TRCMAES(EpisodicAlgorithm):
         env: GymEnv | str | None,
         sigma: float = 0.5,
         population_size: int | None = None,
-        epsilon_mean: float | None = None,
-        epsilon_cov: float | None = None,
-        epsilon_sigma: float | None = None,
+        epsilon_mean: float | Schedule | None = None,
+        epsilon_cov: float | Schedule | None = None,
+        epsilon_sigma: float | Schedule | None = None,
         bound_scale: float = 4.0,
         active: bool = True,
         separable: bool | None = None,
@@ -114,7 +120,7 @@ class TRCMAES(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(
+            _search_hyperparameters=dict(
                 epsilon_mean=epsilon_mean,
                 epsilon_cov=epsilon_cov,
                 epsilon_sigma=epsilon_sigma,

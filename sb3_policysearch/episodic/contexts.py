@@ -10,7 +10,6 @@ population is rounded, and how ``predict`` acts with the mean for the context of
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -131,17 +130,13 @@ class ContextSpec:
         """
         return 1 if self.context_free_mean() else 1 + self.context_dim()
 
-    def optimizer_kwargs(self, optimizer_class: Any, kwargs: dict[str, Any]) -> dict[str, Any]:
-        """The keyword arguments of the contextual optimizer: those of ``kwargs`` that it accepts, its context
-        dimension, and constant features with a context-free mean.
+    def optimizer_kwargs(self) -> dict[str, Any]:
+        """What the contextual optimizer takes from the context choices: its context dimension, and constant
+        features with a context-free mean.
 
-        :param optimizer_class: the contextual optimizer's class.
-        :param kwargs: the user's ``search_kwargs``.
         :return: the arguments.
         """
-        accepted = inspect.signature(optimizer_class.__init__).parameters
-        out = {k: v for k, v in kwargs.items() if k in accepted}
-        out["context_dim"] = self.context_dim()
+        out: dict[str, Any] = {"context_dim": self.context_dim()}
         if self.context_free_mean():
             out["features"] = search.constant_context_features
         return out

@@ -7,8 +7,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_policysearch import search
 from sb3_policysearch.episodic.base import EpisodicAlgorithm
 
 __all__ = ["MORE"]
@@ -18,24 +19,31 @@ class MORE(EpisodicAlgorithm):
     """Model-based relative entropy stochastic search in the parameter space of an SB3 policy (update:
     :class:`sb3_policysearch.search.MOREOptimizer`).
 
+    Its step size ``epsilon`` may also be an SB3 schedule of the progress
+    remaining (a function of 1 -> 0 over ``learn``), evaluated before each generation.
+
     :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
     :param env: env, VecEnv or env id.
     :param sigma: initial search standard deviation.
     :param population_size: new candidates per generation.
-    :param epsilon: KL bound per update.
-    :param entropy_loss: initial (and, by default, smallest) entropy-loss bound.
+    :param epsilon: KL bound per update (a number, or an SB3 schedule of the progress remaining).
+    :param entropy_loss: initial entropy-loss bound.
+    :param min_entropy_loss: smallest entropy-loss bound when it adapts (None: ``entropy_loss``).
     :param max_entropy_loss: largest entropy-loss bound (None: the KL bound alone).
     :param adapt_entropy: adapt the entropy-loss bound to the model's out-of-sample fit.
     :param pool_size: samples the quadratic model is fitted to.
     :param diagonal: diagonal search distribution (None: above
         :data:`~sb3_policysearch.search.base.FULL_COVARIANCE_MAX_DIM` parameters).
+    :param ridge: ridge penalty of the quadratic model's fit, relative to the pool size (None: chosen by
+        leave-one-out cross-validation).
     :param model: ``"full"`` or ``"diagonal"`` quadratic model (None: full up to
         :data:`~sb3_policysearch.search.surrogate.FULL_MODEL_MAX_DIM` parameters, diagonal above).
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
-    optimizer_name = "more"
-    contextual_optimizer_name = "contextual_more"
+    optimizer_class = search.MOREOptimizer
+    schedulable = ("epsilon",)
+    contextual_optimizer_class = search.ContextualMOREOptimizer
 
     def __init__(
         self,
@@ -43,12 +51,14 @@ class MORE(EpisodicAlgorithm):
         env: GymEnv | str | None,
         sigma: float = 0.5,
         population_size: int | None = None,
-        epsilon: float = 0.5,
+        epsilon: float | Schedule = 0.5,
         entropy_loss: float = 0.1,
+        min_entropy_loss: float | None = None,
         max_entropy_loss: float | None = None,
         adapt_entropy: bool = True,
         pool_size: int | None = None,
         diagonal: bool | None = None,
+        ridge: float | None = 1e-6,
         model: str | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
@@ -61,13 +71,15 @@ class MORE(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(
+            _search_hyperparameters=dict(
                 epsilon=epsilon,
                 entropy_loss=entropy_loss,
+                min_entropy_loss=min_entropy_loss,
                 max_entropy_loss=max_entropy_loss,
                 adapt_entropy=adapt_entropy,
                 pool_size=pool_size,
                 diagonal=diagonal,
+                ridge=ridge,
                 model=model,
             ),
             device=device,

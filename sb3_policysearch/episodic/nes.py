@@ -7,8 +7,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_policysearch import search
 from sb3_policysearch.episodic.base import EpisodicAlgorithm
 
 __all__ = ["SNES", "XNES"]
@@ -17,6 +18,9 @@ __all__ = ["SNES", "XNES"]
 class XNES(EpisodicAlgorithm):
     """Exponential natural evolution strategies in the parameter space of an SB3 policy (update:
     :class:`sb3_policysearch.search.XNESOptimizer`).
+
+    Its step sizes ``eta_mu``, ``eta_sigma``, ``eta_b`` may also be SB3 schedules of the progress
+    remaining (a function of 1 -> 0 over ``learn``), evaluated before each generation.
 
     :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
     :param env: env, VecEnv or env id.
@@ -35,7 +39,8 @@ class XNES(EpisodicAlgorithm):
     :param kwargs: further :class:`EpisodicAlgorithm` arguments.
     """
 
-    optimizer_name = "xnes"
+    optimizer_class = search.XNESOptimizer
+    schedulable = ("eta_mu", "eta_sigma", "eta_b")
 
     def __init__(
         self,
@@ -43,9 +48,9 @@ class XNES(EpisodicAlgorithm):
         env: GymEnv | str | None,
         sigma: float = 0.5,
         population_size: int | None = None,
-        eta_mu: float = 1.0,
-        eta_sigma: float | None = None,
-        eta_b: float | None = None,
+        eta_mu: float | Schedule = 1.0,
+        eta_sigma: float | Schedule | None = None,
+        eta_b: float | Schedule | None = None,
         diagonal: bool | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
@@ -58,7 +63,7 @@ class XNES(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(eta_mu=eta_mu, eta_sigma=eta_sigma, eta_b=eta_b, diagonal=diagonal),
+            _search_hyperparameters=dict(eta_mu=eta_mu, eta_sigma=eta_sigma, eta_b=eta_b, diagonal=diagonal),
             device=device,
             _init_setup_model=_init_setup_model,
             **kwargs,
@@ -68,6 +73,9 @@ class XNES(EpisodicAlgorithm):
 class SNES(EpisodicAlgorithm):
     """Separable natural evolution strategies (a diagonal Gaussian, ``O(d)`` per candidate: for large policies;
     update: :class:`sb3_policysearch.search.SNESOptimizer`).
+
+    Its step sizes ``eta_mu``, ``eta_sigma`` may also be SB3 schedules of the progress
+    remaining (a function of 1 -> 0 over ``learn``), evaluated before each generation.
 
     :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
     :param env: env, VecEnv or env id.
@@ -81,7 +89,8 @@ class SNES(EpisodicAlgorithm):
     :param kwargs: further :class:`EpisodicAlgorithm` arguments.
     """
 
-    optimizer_name = "snes"
+    optimizer_class = search.SNESOptimizer
+    schedulable = ("eta_mu", "eta_sigma")
 
     def __init__(
         self,
@@ -89,8 +98,8 @@ class SNES(EpisodicAlgorithm):
         env: GymEnv | str | None,
         sigma: float = 0.5,
         population_size: int | None = None,
-        eta_mu: float = 1.0,
-        eta_sigma: float | None = None,
+        eta_mu: float | Schedule = 1.0,
+        eta_sigma: float | Schedule | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
@@ -102,7 +111,7 @@ class SNES(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(eta_mu=eta_mu, eta_sigma=eta_sigma),
+            _search_hyperparameters=dict(eta_mu=eta_mu, eta_sigma=eta_sigma),
             device=device,
             _init_setup_model=_init_setup_model,
             **kwargs,

@@ -7,8 +7,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_policysearch import search
 from sb3_policysearch.episodic.base import EpisodicAlgorithm
 
 __all__ = ["PI2CMA"]
@@ -16,6 +17,9 @@ __all__ = ["PI2CMA"]
 
 class PI2CMA(EpisodicAlgorithm):
     """PI2-CMA in the parameter space of an SB3 policy (update: :class:`sb3_policysearch.search.PI2CMAOptimizer`).
+
+    Its step size ``cov_learning_rate`` may also be an SB3 schedule of the progress
+    remaining (a function of 1 -> 0 over ``learn``), evaluated before each generation.
 
     :param policy: policy alias or class (see :class:`EpisodicAlgorithm`).
     :param env: env, VecEnv or env id.
@@ -35,7 +39,8 @@ class PI2CMA(EpisodicAlgorithm):
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
-    optimizer_name = "pi2cma"
+    optimizer_class = search.PI2CMAOptimizer
+    schedulable = ("cov_learning_rate",)
 
     def __init__(
         self,
@@ -44,7 +49,7 @@ class PI2CMA(EpisodicAlgorithm):
         sigma: float = 0.5,
         population_size: int | None = None,
         h: float = 10.0,
-        cov_learning_rate: float = 0.2,
+        cov_learning_rate: float | Schedule = 0.2,
         min_std: float = 0.0,
         diagonal: bool | None = None,
         per_time_step: bool = True,
@@ -60,7 +65,7 @@ class PI2CMA(EpisodicAlgorithm):
             sigma=sigma,
             population_size=population_size,
             init_policy=init_policy,
-            search_kwargs=dict(h=h, cov_learning_rate=cov_learning_rate, min_std=min_std, diagonal=diagonal),
+            _search_hyperparameters=dict(h=h, cov_learning_rate=cov_learning_rate, min_std=min_std, diagonal=diagonal),
             device=device,
             _init_setup_model=_init_setup_model,
             **kwargs,
