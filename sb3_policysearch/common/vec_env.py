@@ -15,7 +15,6 @@ bookkeeping: ``TimeLimit.truncated``, ``terminal_observation``, auto-reset on do
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from copy import deepcopy
 from typing import Any
 
 import numpy as np
@@ -116,24 +115,33 @@ class SubsetSubprocVecEnv(SubprocVecEnv):
 
 def _dummy_subset_step(venv: DummyVecEnv) -> SubsetStep:
     """The subset step of a ``DummyVecEnv``: ``DummyVecEnv.step_wait`` for the envs asked for only, through its
-    buffers (so observations and rewards are cast as it casts them)."""
-    keys = venv.keys
+    buffers (so observations and rewards are cast as it casts them). The infos are the envs' own dicts (fresh
+    ones each step), not copies."""
+    keys, envs, save_obs = venv.keys, venv.envs, venv._save_obs
+    buf_rews, buf_dones, buf_infos, reset_infos = venv.buf_rews, venv.buf_dones, venv.buf_infos, venv.reset_infos
+    buf_array = venv.buf_obs[None] if keys == [None] else None  # type: ignore[index]
 
     def step(actions: np.ndarray, indices: np.ndarray) -> tuple[VecEnvObs, np.ndarray, np.ndarray, list[dict]]:
         infos = []
-        for i in indices:
-            env_idx = int(i)
-            obs, venv.buf_rews[env_idx], terminated, truncated, info = venv.envs[env_idx].step(actions[env_idx])
-            venv.buf_dones[env_idx] = terminated or truncated
+        for i in indices.tolist():
+            env = envs[i]
+            obs, buf_rews[i], terminated, truncated, info = env.step(actions[i])
+            done = buf_dones[i] = terminated or truncated
             info["TimeLimit.truncated"] = truncated and not terminated
-            if venv.buf_dones[env_idx]:
+            if done:
                 info["terminal_observation"] = obs
-                obs, venv.reset_infos[env_idx] = venv.envs[env_idx].reset()
-            venv.buf_infos[env_idx] = info
-            venv._save_obs(env_idx, obs)
+                obs, reset_infos[i] = env.reset()
+            buf_infos[i] = info
+            if buf_array is not None:
+                buf_array[i] = obs
+            else:
+                save_obs(i, obs)
             infos.append(info)
-        sub_obs = dict_to_obs(venv.observation_space, {k: venv.buf_obs[k][indices] for k in keys})
-        return sub_obs, venv.buf_rews[indices], venv.buf_dones[indices], deepcopy(infos)
+        if buf_array is not None:
+            sub_obs: VecEnvObs = buf_array[indices]
+        else:
+            sub_obs = dict_to_obs(venv.observation_space, {k: venv.buf_obs[k][indices] for k in keys})
+        return sub_obs, buf_rews[indices], buf_dones[indices], infos
 
     return step
 

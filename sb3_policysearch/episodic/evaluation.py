@@ -241,6 +241,7 @@ class PopulationEvaluator:
             next_job += 1
         n_finished = 0
         n_active = int((slot_job >= 0).sum())
+        playing = np.flatnonzero(slot_job >= 0)  # (updated when a slot goes idle)
         episodes, successes = self.episodes, self.successes
         normalizer = self.normalizer
         while n_finished < n_jobs:
@@ -256,7 +257,7 @@ class PopulationEvaluator:
                 obs, rewards, dones, infos = env.step(actions)
                 check_observations(obs, note=UNCHANGED)
             else:
-                obs, rewards, dones, infos = self._step_playing(obs, actions, np.flatnonzero(slot_job >= 0))
+                obs, rewards, dones, infos = self._step_playing(obs, actions, playing)
             check_rewards(rewards, note=UNCHANGED)
             self.count_steps(n_active)
             n_steps += 1
@@ -296,6 +297,7 @@ class PopulationEvaluator:
                 else:
                     slot_job[slot] = -1
                     n_active -= 1
+                    playing = np.flatnonzero(slot_job >= 0)
             oldest_start = int(ep_start[slot_job >= 0].min()) if n_active else n_steps
         step_rewards = None
         if record:
@@ -334,8 +336,8 @@ class PopulationEvaluator:
         dones = np.zeros(n_slots, dtype=bool)
         dones[playing] = sub_dones
         infos: list[dict[str, Any]] = [{} for _ in range(n_slots)]
-        for slot, info in zip(playing, sub_infos, strict=True):
-            infos[int(slot)] = info
+        for slot, info in zip(playing.tolist(), sub_infos, strict=True):
+            infos[slot] = info
         return obs, rewards, dones, infos
 
     def _raise_non_finite_actions(
