@@ -6,9 +6,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sb3_policysearch import search
-from sb3_policysearch.search.contextual import contextual_reps_dual
-from sb3_policysearch.search.duals import more_dual
+from sb3_policysearch.search.duals import contextual_reps_dual, more_dual
 from sb3_policysearch.search.surrogate import fit_contextual_quadratic, fit_quadratic
+
+#: the contextual optimizers, and the plain ones with a contextual form, from the registry
+CONTEXTUAL = sorted(name for name, cls in search.REGISTRY.items() if cls.contextual)
+PLAIN_WITH_CONTEXTUAL_FORM = sorted(name.removeprefix("contextual_") for name in CONTEXTUAL)
 
 
 def contextual_quadratic(seed, d, k):
@@ -57,7 +60,7 @@ def test_contextual_updates_respect_expected_kl_and_entropy_bounds(seed, d, k, e
             assert opt.dist.entropy() >= before.entropy() - bound - 1e-9
 
 
-@pytest.mark.parametrize("name", ["reps", "more"])
+@pytest.mark.parametrize("name", PLAIN_WITH_CONTEXTUAL_FORM)
 def test_contextual_beats_plain_on_a_contextual_quadratic(name):
     d, k = 3, 2
     rng, f = contextual_quadratic(0, d, k)
@@ -78,7 +81,7 @@ def test_contextual_beats_plain_on_a_contextual_quadratic(name):
     assert plain_return < -0.1  # the best single theta loses the context-dependent part
 
 
-@pytest.mark.parametrize("name", ["contextual_reps", "contextual_more"])
+@pytest.mark.parametrize("name", CONTEXTUAL)
 def test_contextual_state_round_trip_and_errors(name):
     rng, f = contextual_quadratic(1, 2, 1)
     a = search.make(name, 2, context_dim=1, seed=3)
@@ -95,7 +98,7 @@ def test_contextual_state_round_trip_and_errors(name):
         a.tell(th_a, f(th_a, c), c)
         b.tell(th_b, f(th_b, c), c)
     np.testing.assert_array_equal(a.gain, b.gain)
-    with pytest.raises(ValueError, match="is contextual: pass contexts"):
+    with pytest.raises(ValueError, match=r"is contextual: pass ask\(\.\.\., contexts=\.\.\.\) of shape \(n, 1\)"):
         a.ask()
     a.set_mean(np.array([1.0, -2.0]))
     np.testing.assert_allclose(a.mean_for(np.array([[0.3], [-5.0]])), [[1.0, -2.0], [1.0, -2.0]])
@@ -208,7 +211,7 @@ def test_per_context_values_remove_a_context_only_return_term():
     assert max(grouped) < 1e-2 < 0.2 < min(fresh)
 
 
-@pytest.mark.parametrize("name", ["contextual_reps", "contextual_more"])
+@pytest.mark.parametrize("name", CONTEXTUAL)
 @pytest.mark.parametrize("per_context", [8, 16])
 def test_few_contexts_per_generation_do_not_blow_up_the_gain(name, per_context):
     """One or two contexts per generation (here 16 candidates) span no direction of the context space at the

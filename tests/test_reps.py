@@ -1,5 +1,7 @@
 """REPS and RWR: the dual against brute force, KL and entropy bounds as properties, known optima."""
 
+import inspect
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -8,6 +10,13 @@ from hypothesis import strategies as st
 from sb3_policysearch import search
 from sb3_policysearch.search import DiagGaussian, Gaussian
 from sb3_policysearch.search.duals import interpolate_to_bounds, reps_dual, solve_reps_dual
+
+#: the plain optimizers that take generation_offsets (from the registry)
+WITH_GENERATION_OFFSETS = sorted(
+    name
+    for name, cls in search.REGISTRY.items()
+    if not cls.contextual and "generation_offsets" in inspect.signature(cls.__init__).parameters
+)
 
 
 @settings(max_examples=40, deadline=None)
@@ -167,7 +176,7 @@ def test_rwr_reaches_optimum_of_quadratic():
     assert np.sum(opt.mean**2) < 1e-6
 
 
-@pytest.mark.parametrize("name", ["reps", "more"])
+@pytest.mark.parametrize("name", WITH_GENERATION_OFFSETS)
 def test_generation_offsets_compare_within_generations(name):
     """Common random numbers make returns comparable within a generation only: each generation here gets its own
     large random offset (its episode seeds' difficulty). With one value (REPS) / intercept (MORE) per generation

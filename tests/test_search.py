@@ -12,22 +12,24 @@ def quadratic(x, optimum, scales):
     return -np.sum(scales * (x - optimum) ** 2, axis=1)
 
 
-CONFIGS = [
-    ("cem", {}),
-    ("cem", {"diagonal": True}),
-    ("cem", {"smoothing": 0.3, "population_size": 32}),
-    ("pgpe", {}),
-    ("pgpe", {"return_transform": "rank"}),
-    ("pgpe", {"symmetric": False, "population_size": 40}),
-    ("reps", {}),
-    ("reps", {"diagonal": True}),
-    ("rwr", {}),
-    ("more", {}),
-    ("trcmaes", {}),
-]
+#: every registered non-contextual optimizer with its defaults (generated from the registry, so that a new one is
+#: tested), and the variants of some
+NAMES = sorted(name for name, cls in search.REGISTRY.items() if not cls.contextual)
+VARIANTS = {
+    "cem": [{"diagonal": True}, {"smoothing": 0.3, "population_size": 32}],
+    "pgpe": [{"return_transform": "rank"}, {"symmetric": False, "population_size": 40}],
+    "reps": [{"diagonal": True}],
+}
+CONFIGS = [(name, {}) for name in NAMES] + [(name, kw) for name, variants in VARIANTS.items() for kw in variants]
+IDS = [name + "".join(f"-{k}={v}" for k, v in kwargs.items()) for name, kwargs in CONFIGS]
 
 
-@pytest.mark.parametrize("name,kwargs", CONFIGS)
+def test_variants_name_registered_optimizers():
+    assert set(VARIANTS) <= set(NAMES)
+    assert {"cem", "cmaes", "more", "pgpe", "pi2cma", "reps", "rwr", "snes", "trcmaes", "xnes"} <= set(NAMES)
+
+
+@pytest.mark.parametrize("name,kwargs", CONFIGS, ids=IDS)
 def test_reaches_optimum_of_quadratic(name, kwargs):
     d = 6
     rng = np.random.default_rng(0)
@@ -43,7 +45,7 @@ def test_reaches_optimum_of_quadratic(name, kwargs):
     assert np.sqrt(np.max(np.diag(opt.cov))) < 1e-2
 
 
-@pytest.mark.parametrize("name,kwargs", CONFIGS)
+@pytest.mark.parametrize("name,kwargs", CONFIGS, ids=IDS)
 def test_state_dict_round_trip_continues_exactly(name, kwargs):
     d = 4
     f = lambda x: -np.sum((x - 1.0) ** 2, axis=1)  # noqa: E731
@@ -73,7 +75,7 @@ def test_state_of_another_optimizer_is_rejected():
         search.make("cem", 4).load_state_dict(state)
 
 
-@pytest.mark.parametrize("name", ["cem", "pgpe", "reps", "rwr", "more"])
+@pytest.mark.parametrize("name", NAMES)
 def test_bad_input_is_named(name):
     opt = search.make(name, 3, seed=0)
     x = opt.ask()

@@ -11,18 +11,17 @@ Returns are **maximised** everywhere in this package::
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 
-from sb3_policysearch.search.base import SearchOptimizer, default_population_size
+from sb3_policysearch.search.base import AskTellOptimizer, SearchOptimizer, default_population_size
 from sb3_policysearch.search.cem import CEMOptimizer
 from sb3_policysearch.search.cmaes import CMAESOptimizer
-from sb3_policysearch.search.contextual import (
-    ContextualMOREOptimizer,
-    ContextualREPSOptimizer,
-    ContextualSearchOptimizer,
-)
+from sb3_policysearch.search.contextual import ContextualSearchOptimizer
+from sb3_policysearch.search.contextual_more import ContextualMOREOptimizer
+from sb3_policysearch.search.contextual_reps import ContextualREPSOptimizer
 from sb3_policysearch.search.gaussian import (
     ContextualGaussian,
     DiagGaussian,
@@ -40,6 +39,7 @@ from sb3_policysearch.search.trcmaes import TRCMAESOptimizer
 
 __all__ = [
     "REGISTRY",
+    "AskTellOptimizer",
     "CEMOptimizer",
     "CMAESOptimizer",
     "ContextualGaussian",
@@ -64,13 +64,18 @@ __all__ = [
     "register",
 ]
 
-REGISTRY: dict[str, type[SearchOptimizer] | type[ContextualSearchOptimizer]] = {}
+#: every optimizer by its ``name``: :class:`SearchOptimizer` and :class:`ContextualSearchOptimizer` subclasses, both
+#: :class:`AskTellOptimizer`
+REGISTRY: dict[str, type[AskTellOptimizer[Any]]] = {}
+
+_Optimizer = TypeVar("_Optimizer", bound="type[AskTellOptimizer[Any]]")
 
 
-def register(cls: type[SearchOptimizer] | type[ContextualSearchOptimizer]) -> Any:
+def register(cls: _Optimizer) -> _Optimizer:
     """Add an optimizer class to the registry under ``cls.name``.
 
-    :param cls: a :class:`SearchOptimizer` (or contextual optimizer) subclass with a non-empty ``name``.
+    :param cls: an :class:`AskTellOptimizer` subclass (a :class:`SearchOptimizer` or a contextual optimizer)
+        with a non-empty ``name``.
     :return: the class, unchanged (usable as a decorator).
     """
     if not cls.name:
@@ -104,7 +109,7 @@ def make(
     sigma: float = 1.0,
     seed: int | None = None,
     **hyperparams: Any,
-) -> Any:
+) -> AskTellOptimizer[Any]:
     """Create a registered optimizer by name (contextual ones also need ``context_dim=``).
 
     :param name: registry name (``"cem"``, ``"pgpe"``, ...), case-insensitive.
@@ -113,9 +118,11 @@ def make(
     :param sigma: initial standard deviation.
     :param seed: random seed.
     :param hyperparams: optimizer-specific hyperparameters.
-    :return: the optimizer (a :class:`SearchOptimizer` or a :class:`ContextualSearchOptimizer`).
+    :return: the optimizer (a :class:`SearchOptimizer` or a :class:`ContextualSearchOptimizer`, both
+        :class:`AskTellOptimizer`).
     """
     key = name.lower()
     if key not in REGISTRY:
         raise ValueError(f"unknown optimizer {name!r}; available: {sorted(REGISTRY)}")
-    return REGISTRY[key](dim, mean=mean, sigma=sigma, seed=seed, **hyperparams)
+    factory: Callable[..., AskTellOptimizer[Any]] = REGISTRY[key]  # (constructors differ beyond these arguments)
+    return factory(dim, mean=mean, sigma=sigma, seed=seed, **hyperparams)

@@ -262,7 +262,7 @@ class CMAESOptimizer(SearchOptimizer):
         stats = super().tell(thetas, returns, contexts)
         stats["restarted"] = 0.0
         if self.restarts and self.stop():
-            self._restart()
+            self.restart()
             stats["restarted"] = 1.0
         return stats
 
@@ -355,7 +355,7 @@ class CMAESOptimizer(SearchOptimizer):
         tol_x = self.tol_x if tol_x is None else tol_x
         max_condition = self.max_condition if max_condition is None else max_condition
         _, eigvals = self._inv_sqrt()
-        diag = self.c_diag if self.separable else np.diag(self.c_diag)
+        diag = self.c_diag if self.separable else np.diag(self.c_diag)  # (the diagonal of the full C: O(n))
         eig_max = float(eigvals.max())
         if self.sigma * float(np.sqrt(np.max(diag))) < tol_x:
             reasons.append("tolx")
@@ -370,8 +370,9 @@ class CMAESOptimizer(SearchOptimizer):
             reasons.append("tolupsigma")
         return list(dict.fromkeys(reasons))
 
-    def _restart(self) -> None:
-        """IPOP: the initial mean and step size, fresh paths and covariance, twice the population."""
+    def restart(self) -> None:
+        """IPOP restart (Auger & Hansen 2005): the initial mean and step size, fresh paths and covariance, twice the
+        population (the best candidate so far is kept)."""
         mean, sigma = self._initial
         self.population_size *= 2
         self.n_restarts += 1

@@ -102,6 +102,19 @@ class Gaussian:
         """Marginal standard deviations."""
         return np.sqrt(np.sum(self.chol**2, axis=1))
 
+    @property
+    def factor(self) -> np.ndarray:
+        """The covariance factor the distribution is kept as: the lower Cholesky factor ``L``."""
+        return self.chol
+
+    def with_factor(self, factor: np.ndarray) -> Gaussian:
+        """The same mean with another covariance factor.
+
+        :param factor: lower Cholesky factor ``(d, d)``.
+        :return: ``N(mean, factor factor')``.
+        """
+        return Gaussian(self.mean, chol=factor)
+
     def log_det_cov(self) -> float:
         """``log det Sigma``."""
         return log_det_from_chol(self.chol)
@@ -198,17 +211,32 @@ class DiagGaussian:
 
     @property
     def cov(self) -> np.ndarray:
-        """Covariance ``diag(std^2)``."""
+        """Covariance ``diag(std^2)`` as a ``(d, d)`` matrix: a convenience for small ``d`` that no optimizer of
+        this package calls on a diagonal distribution (at ``d = 200 000`` it would take 320 GB); the update rules
+        use :attr:`std` (:attr:`factor`)."""
         return np.diag(self.std**2)
 
     @property
     def chol(self) -> np.ndarray:
-        """Cholesky factor ``diag(std)``."""
+        """Cholesky factor ``diag(std)`` as a ``(d, d)`` matrix (a convenience, see :attr:`cov`)."""
         return np.diag(self.std)
 
     @property
+    def factor(self) -> np.ndarray:
+        """The covariance factor the distribution is kept as: the standard deviations ``(d,)``."""
+        return self.std
+
+    def with_factor(self, factor: np.ndarray) -> DiagGaussian:
+        """The same mean with other standard deviations.
+
+        :param factor: standard deviations ``(d,)``.
+        :return: ``N(mean, diag(factor^2))``.
+        """
+        return DiagGaussian(self.mean, factor)
+
+    @property
     def precision(self) -> np.ndarray:
-        """Precision ``diag(std^-2)``."""
+        """Precision ``diag(std^-2)`` as a ``(d, d)`` matrix (a convenience, see :attr:`cov`)."""
         return np.diag(self.std**-2)
 
     def log_det_cov(self) -> float:
@@ -286,7 +314,7 @@ AnyGaussian = Gaussian | DiagGaussian
 
 
 def _factor(g: AnyGaussian) -> np.ndarray:
-    return g.std if isinstance(g, DiagGaussian) else g.chol
+    return g.factor
 
 
 def constant_context_features(contexts: np.ndarray) -> np.ndarray:
@@ -342,6 +370,28 @@ class ContextualGaussian:
     def cov(self) -> np.ndarray:
         """The shared covariance."""
         return self.chol @ self.chol.T
+
+    @property
+    def std(self) -> np.ndarray:
+        """Marginal standard deviations of the shared covariance (the row norms of ``L``)."""
+        return np.sqrt(np.sum(self.chol**2, axis=1))
+
+    @property
+    def factor(self) -> np.ndarray:
+        """The lower Cholesky factor ``L`` of the shared covariance."""
+        return self.chol
+
+    def with_factor(self, factor: np.ndarray) -> ContextualGaussian:
+        """The same ``M`` and feature map with another covariance factor.
+
+        :param factor: lower Cholesky factor ``(d, d)``.
+        :return: ``N(M phi(c), factor factor')``.
+        """
+        return ContextualGaussian(self.gain, chol=factor, features=self.features)
+
+    def copy(self) -> ContextualGaussian:
+        """A copy (``M`` and ``L`` copied, the feature map shared)."""
+        return ContextualGaussian(self.gain.copy(), chol=self.chol.copy(), features=self.features)
 
     def _phi(self, contexts: np.ndarray) -> np.ndarray:
         phi = np.asarray(self.features(np.atleast_2d(np.asarray(contexts, dtype=np.float64))))

@@ -21,7 +21,7 @@ from sb3_policysearch.search.surrogate import (
     standardize_returns,
 )
 
-__all__ = ["MOREOptimizer", "adapt_entropy_loss"]
+__all__ = ["ENTROPY_SCHEDULE_ATTRIBUTES", "EntropyLossSchedule", "MOREOptimizer", "adapt_entropy_loss"]
 
 
 def adapt_entropy_loss(gamma: float, r2: float, last_loss: float, min_loss: float, max_loss: float | None) -> float:
@@ -45,7 +45,85 @@ def adapt_entropy_loss(gamma: float, r2: float, last_loss: float, min_loss: floa
     return gamma
 
 
-class MOREOptimizer(SearchOptimizer):
+#: the attributes of :class:`EntropyLossSchedule` that the MOREs' ``state_dict`` saves
+ENTROPY_SCHEDULE_ATTRIBUTES = (
+    "epsilon",
+    "entropy_loss",
+    "min_entropy_loss",
+    "max_entropy_loss",
+    "adapt_entropy",
+    "_last_entropy_loss",
+)
+
+
+class EntropyLossSchedule:
+    """MORE's KL bound and entropy-loss schedule, the one home of both MOREs (:class:`MOREOptimizer` and
+    :class:`~sb3_policysearch.search.contextual_more.ContextualMOREOptimizer`, which mix it in).
+
+    Each generation the bound ``gamma_k`` on the entropy loss follows :func:`adapt_entropy_loss` from the previous
+    model's out-of-sample ``R^2`` (:meth:`_schedule_entropy_loss`, when ``adapt_entropy``), capped by twice the
+    entropy loss the last update really took (:meth:`_record_entropy_loss`).
+
+    :ivar epsilon: KL bound per update.
+    :ivar entropy_loss: the current bound ``gamma_k`` (``gamma_0`` at the start).
+    :ivar min_entropy_loss: smallest ``gamma``.
+    :ivar max_entropy_loss: largest ``gamma`` (None: unbounded).
+    :ivar adapt_entropy: whether ``gamma`` follows the ``R^2`` rule (False: fixed).
+    """
+
+    epsilon: float
+    entropy_loss: float
+    min_entropy_loss: float
+    max_entropy_loss: float | None
+    adapt_entropy: bool
+    _last_entropy_loss: float
+
+    def _init_entropy_schedule(
+        self,
+        epsilon: float,
+        entropy_loss: float,
+        min_entropy_loss: float | None,
+        max_entropy_loss: float | None,
+        adapt_entropy: bool,
+    ) -> None:
+        """Check and set the bounds.
+
+        :param epsilon: KL bound (> 0).
+        :param entropy_loss: initial ``gamma_0`` (>= 0).
+        :param min_entropy_loss: smallest ``gamma`` (default ``gamma_0``).
+        :param max_entropy_loss: largest ``gamma`` (None: unbounded).
+        :param adapt_entropy: use the ``R^2`` rule.
+        """
+        min_entropy_loss = entropy_loss if min_entropy_loss is None else min_entropy_loss
+        if epsilon <= 0 or entropy_loss < 0 or min_entropy_loss < 0:
+            raise ValueError("epsilon must be > 0 and the entropy-loss bounds >= 0")
+        self.epsilon = float(epsilon)
+        self.entropy_loss = float(entropy_loss)
+        self.min_entropy_loss = float(min_entropy_loss)
+        self.max_entropy_loss = None if max_entropy_loss is None else float(max_entropy_loss)
+        self.adapt_entropy = bool(adapt_entropy)
+        self._last_entropy_loss = self.entropy_loss
+
+    def _schedule_entropy_loss(self, r2: float) -> None:
+        """The next ``gamma`` from the last model's out-of-sample ``R^2`` (:func:`adapt_entropy_loss`), when
+        ``adapt_entropy``.
+
+        :param r2: out-of-sample ``R^2`` (nan: no model yet).
+        """
+        if self.adapt_entropy:
+            self.entropy_loss = adapt_entropy_loss(
+                self.entropy_loss, r2, self._last_entropy_loss, self.min_entropy_loss, self.max_entropy_loss
+            )
+
+    def _record_entropy_loss(self, loss: float) -> None:
+        """Remember the entropy loss the update took, ``H(pi_old) - H(pi)``.
+
+        :param loss: the entropy loss.
+        """
+        self._last_entropy_loss = loss
+
+
+class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
     """MORE: a quadratic model of the return, and the exact information-geometric update it allows.
 
     Each generation:
@@ -104,16 +182,11 @@ class MOREOptimizer(SearchOptimizer):
 
     name = "more"
     state_attributes: ClassVar[tuple[str, ...]] = (
-        "epsilon",
-        "entropy_loss",
-        "min_entropy_loss",
-        "max_entropy_loss",
-        "adapt_entropy",
+        *ENTROPY_SCHEDULE_ATTRIBUTES,
         "pool_size",
         "ridge",
         "eta",
         "omega",
-        "_last_entropy_loss",
         "generation_offsets",
         "model",
     )
@@ -140,14 +213,7 @@ class MOREOptimizer(SearchOptimizer):
         super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, diagonal=diagonal)
         self.model = resolve_model(self.dim, model, self.diagonal, "MORE")
         self.generation_offsets = bool(generation_offsets)
-        min_entropy_loss = entropy_loss if min_entropy_loss is None else min_entropy_loss
-        if epsilon <= 0 or entropy_loss < 0 or min_entropy_loss < 0:
-            raise ValueError("epsilon must be > 0 and the entropy-loss bounds >= 0")
-        self.epsilon = float(epsilon)
-        self.entropy_loss = float(entropy_loss)
-        self.min_entropy_loss = float(min_entropy_loss)
-        self.max_entropy_loss = None if max_entropy_loss is None else float(max_entropy_loss)
-        self.adapt_entropy = bool(adapt_entropy)
+        self._init_entropy_schedule(epsilon, entropy_loss, min_entropy_loss, max_entropy_loss, adapt_entropy)
         n_features = model_features(self.dim, self.model)
         self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
         self.ridge = float(ridge)
@@ -155,7 +221,6 @@ class MOREOptimizer(SearchOptimizer):
         self.omega = 1.0
         # the last model, to score the next generation out of sample: (model, mean, factor, return scaling)
         self._predictor: tuple[QuadraticModel, np.ndarray, np.ndarray, ReturnScaling] | None = None
-        self._last_entropy_loss = self.entropy_loss
         self._pool_x = np.zeros((0, dim))
         self._pool_r = np.zeros(0)
         self._pool_g = np.zeros(0, dtype=np.int64)
@@ -185,10 +250,7 @@ class MOREOptimizer(SearchOptimizer):
             scaling(returns),
             np.zeros(len(returns)) if self.generation_offsets else None,
         )
-        if self.adapt_entropy:
-            self.entropy_loss = adapt_entropy_loss(
-                self.entropy_loss, r2, self._last_entropy_loss, self.min_entropy_loss, self.max_entropy_loss
-            )
+        self._schedule_entropy_loss(r2)
         return r2
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
@@ -203,7 +265,7 @@ class MOREOptimizer(SearchOptimizer):
             self._predictor = None
             return {"entropy_loss": self.entropy_loss}  # flat returns: nothing to learn from
         y, scaling = standardized
-        factor = old.std if isinstance(old, DiagGaussian) else old.chol
+        factor = old.factor
         z = self._whiten(self._pool_x, old.mean, factor)
         model = fit_quadratic(z, y, ridge=self.ridge, groups=groups, diagonal=self.model == "diagonal")
         gamma = self.entropy_loss if np.isfinite(self.entropy_loss) else None
@@ -219,7 +281,7 @@ class MOREOptimizer(SearchOptimizer):
         # the dual is solved numerically: guarantee both bounds exactly
         self.dist, t_mean, t_cov = interpolate_to_bounds(old, new, self.epsilon, gamma)
         self._predictor = (model, old.mean.copy(), factor.copy(), scaling)
-        self._last_entropy_loss = old.entropy() - self.dist.entropy()
+        self._record_entropy_loss(old.entropy() - self.dist.entropy())
         return {
             "eta": sol.eta,
             "omega": sol.omega,

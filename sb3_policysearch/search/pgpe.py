@@ -103,12 +103,8 @@ class PGPEOptimizer(SearchOptimizer):
         """
         return 2 * default_population_size(dim)
 
-    def ask(self, n: int | None = None) -> np.ndarray:
-        """Sample ``n`` candidates; symmetric sampling returns ``[mu + eps; mu - eps]``.
-
-        :param n: number of candidates (even when symmetric).
-        :return: candidates ``(n, dim)``.
-        """
+    def _sample(self, n: int | None, contexts: np.ndarray | None) -> np.ndarray:
+        """``n`` candidates (even when symmetric); symmetric sampling returns ``[mu + eps; mu - eps]``."""
         n = self._n(n)
         if not self.symmetric:
             return self.dist.sample(n, self.rng)

@@ -102,7 +102,7 @@ class REPSOptimizer(SearchOptimizer):
 
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         old = self.dist
-        factor = old.std if isinstance(old, DiagGaussian) else old.chol
+        factor = old.factor
         self._history.append((thetas.copy(), returns.copy(), old.mean.copy(), factor.copy()))
         self._history = self._history[-(self.n_reuse + 1) :]
         x = np.concatenate([h[0] for h in self._history])

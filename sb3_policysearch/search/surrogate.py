@@ -198,6 +198,24 @@ class QuadraticModel:
         return float(np.sum(quad * cov) + mean @ quad @ mean + self.lin @ mean + self.const)
 
 
+def _group_sums(x: np.ndarray, index: np.ndarray, n_groups: int) -> np.ndarray:
+    """The column sums of ``x`` per group, each accumulated row by row from zero (the order of ``np.bincount``):
+    one vectorised row addition per sample when there are fewer samples than columns (a diagonal model in many
+    dimensions), else one ``bincount`` per column.
+
+    :param x: samples ``(n, D)``.
+    :param index: group of each sample ``(n,)`` in ``[0, n_groups)``.
+    :param n_groups: number of groups.
+    :return: sums ``(n_groups, D)``.
+    """
+    if x.shape[0] >= x.shape[1]:
+        return np.stack([np.bincount(index, weights=col, minlength=n_groups) for col in x.T], axis=1)
+    sums = np.zeros((n_groups, x.shape[1]))
+    for row, group in zip(x, index, strict=True):
+        sums[group] += row
+    return sums
+
+
 def _ridge_fit(
     x: np.ndarray, y: np.ndarray, ridge: float | None, groups: np.ndarray | None
 ) -> tuple[np.ndarray, float]:
@@ -215,7 +233,7 @@ def _ridge_fit(
     index = np.zeros(n, dtype=np.int64) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
     index = index.reshape(-1)
     counts = np.bincount(index).astype(np.float64)
-    x_mean = np.stack([np.bincount(index, weights=col) for col in x.T], axis=1) / counts[:, None]
+    x_mean = _group_sums(x, index, counts.size) / counts[:, None]
     y_mean = np.bincount(index, weights=y) / counts
     xc, yc = x - x_mean[index], y - y_mean[index]
     u, sv, vt = np.linalg.svd(xc, full_matrices=False)
