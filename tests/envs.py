@@ -32,3 +32,29 @@ class TupleObsEnv(PointEnv):
     def __init__(self):
         super().__init__()
         self.observation_space = spaces.Tuple((spaces.Discrete(2), spaces.Discrete(3)))
+
+
+class Box2x2ActionEnv(gym.Env):
+    """SB3's DummyMultidimensionalAction with a reward: a (2, 2) Box action, reward -|a[0] - obs|^2; ``horizon``
+    steps per episode (terminated when ``terminate``, else truncated). The env checks it gets the (2, 2) shape."""
+
+    observation_space = spaces.Box(-1, 1, (2,), np.float32)
+    action_space = spaces.Box(-1, 1, (2, 2), np.float32)
+
+    def __init__(self, horizon: int = 5, terminate: bool = True):
+        self.horizon, self.terminate = horizon, terminate
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.t = 0
+        self.obs = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        return self.obs, {}
+
+    def step(self, action):
+        action = np.asarray(action)
+        assert action.shape == (2, 2), action.shape  # the env sees the action in its own shape
+        reward = -float(np.sum((action[0] - self.obs) ** 2))
+        self.t += 1
+        self.obs = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        end = self.t >= self.horizon
+        return self.obs, reward, end and self.terminate, end and not self.terminate, {}

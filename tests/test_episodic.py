@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from sb3_policysearch import ALGORITHMS, CEM, MORE, PGPE, REPS, RWR, EpisodicAlgorithm, LinearPolicy
+from sb3_policysearch import ALGORITHMS, CEM, MORE, PGPE, REPS, EpisodicAlgorithm, LinearPolicy
 from sb3_policysearch.episodic.actor import BatchedActor
 from tests.envs import PointEnv, TupleObsEnv
 from tests.helpers import fetch_env

@@ -7,57 +7,13 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.envs import IdentityEnv
+from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_policysearch import GPOMDP, REINFORCE
-from sb3_policysearch.common.gradient_estimators import gpomdp_gradient, reinforce_gradient
-
-A = np.array([[1.0, 0.1], [0.0, 1.0]])
-B = np.array([[0.5], [1.0]])
-Q, R = np.eye(2), 0.1 * np.eye(1)
-MU0, SIGMA0 = np.array([1.0, 0.0]), 0.1 * np.eye(2)
-HORIZON, GAMMA = 5, 0.95
-
-
-class LinearQuadratic(gym.Env):
-    """s' = A s + B a, r = -(s'Qs + a'Ra), s_0 ~ N(MU0, SIGMA0), terminated after HORIZON steps."""
-
-    observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
-    action_space = spaces.Box(-1e6, 1e6, (1,), np.float64)
-
-    def reset(self, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        self.s = self.np_random.multivariate_normal(MU0, SIGMA0)
-        return self.s.copy(), {}
-
-    def step(self, action):
-        a = np.asarray(action, dtype=np.float64).reshape(1)
-        reward = -(self.s @ Q @ self.s + a @ R @ a)
-        self.s = A @ self.s + B @ a
-        self.t += 1
-        return self.s.copy(), float(reward), self.t >= HORIZON, False, {}
-
-
-def exact_gradient(model):
-    """grad J of J = sum_t gamma^t E[r_t], propagating the state's mean and covariance in closed form."""
-    policy = model.policy
-    w = policy.action_net.weight.detach().double().clone().requires_grad_(True)
-    b = policy.action_net.bias.detach().double().clone().requires_grad_(True)
-    log_std = policy.log_std.detach().double().clone().requires_grad_(True)
-    a_, b_, q_, r_ = (th.as_tensor(x) for x in (A, B, Q, R))
-    m, s = th.as_tensor(MU0), th.as_tensor(SIGMA0)
-    var_a = th.diag(th.exp(2 * log_std))
-    j = th.zeros((), dtype=th.float64)
-    for t in range(HORIZON):
-        mean_a = w @ m + b
-        cov_a = w @ s @ w.T + var_a
-        j = j - GAMMA**t * (th.trace(q_ @ s) + m @ q_ @ m + th.trace(r_ @ cov_a) + mean_a @ r_ @ mean_a)
-        closed = a_ + b_ @ w
-        m = a_ @ m + b_ @ mean_a
-        s = closed @ s @ closed.T + b_ @ var_a @ b_.T
-    j.backward()
-    by_id = {id(policy.action_net.weight): w.grad, id(policy.action_net.bias): b.grad, id(policy.log_std): log_std.grad}
-    return th.cat([by_id[id(p)].reshape(-1) for p in model.actor_params]).numpy()
+from sb3_policysearch.common.gradient_estimators import gpomdp_gradient, per_sample_scores, reinforce_gradient
+from tests.envs import Box2x2ActionEnv
+from tests.linear_quadratic import GAMMA, HORIZON, LinearQuadratic, exact_gradient
 
 
 def estimates(algo, n_batches, seed=0, **kwargs):
@@ -210,3 +166,121 @@ def test_leave_one_out_baseline_survives_a_dominant_episode():
         scores, th.arange(3), th.zeros(3, dtype=th.long), returns, th.ones(3, dtype=th.float64), 3, "optimal"
     )
     assert abs(float(c[0])) < 1e4
+
+
+# ------------------------------------------------------------------ per-sample scores on SB3's other spaces
+class _DictWithDiscreteEnv(gym.Env):
+    """A Dict observation with a Discrete entry (one-hot encoded by SB3) and a Box entry; Box actions; reward for
+    an action near the Box entry's first coordinate; episodes of 6 steps."""
+
+    observation_space = spaces.Dict({"cell": spaces.Discrete(4), "vec": spaces.Box(-1, 1, (2,), np.float32)})
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def _obs(self):
+        self.last = {
+            "cell": int(self.np_random.integers(4)),
+            "vec": self.np_random.uniform(-1, 1, 2).astype(np.float32),
+        }
+        return self.last
+
+    def step(self, action):
+        reward = -float((np.asarray(action).reshape(-1)[0] - self.last["vec"][0]) ** 2)
+        self.t += 1
+        return self._obs(), reward, self.t >= 6, False, {}
+
+
+def _multi_discrete_identity():
+    return IdentityEnv(space=spaces.MultiDiscrete([3, 4]), ep_length=6)
+
+
+SPACE_ENVS = {
+    "discrete_obs": lambda: IdentityEnv(10, ep_length=6),
+    "multidiscrete_obs": _multi_discrete_identity,
+    "dict_with_discrete": _DictWithDiscreteEnv,
+    "box_2x2_action": Box2x2ActionEnv,
+}
+
+
+def _loop_scores(policy, params, obs, actions):
+    """grad log pi(a_i | s_i) one sample at a time, through SB3's own evaluate_actions (Box actions given as SB3's
+    rollout buffer stores them: flattened)."""
+    rows = []
+    for i in range(actions.shape[0]):
+        one_obs = {k: v[i : i + 1] for k, v in obs.items()} if isinstance(obs, dict) else obs[i : i + 1]
+        one_action = actions[i : i + 1]
+        if isinstance(policy.action_space, spaces.Box):
+            one_action = one_action.reshape(1, -1)
+        _, log_prob, _ = policy.evaluate_actions(one_obs, one_action)
+        grads = th.autograd.grad(log_prob.sum(), params, allow_unused=True)
+        rows.append(
+            th.cat([(th.zeros_like(p) if g is None else g).reshape(-1) for g, p in zip(grads, params, strict=True)])
+        )
+    return th.stack(rows).double()
+
+
+@pytest.mark.parametrize("env_name", list(SPACE_ENVS))
+@pytest.mark.parametrize("algo", [REINFORCE, GPOMDP])
+def test_scores_and_the_update_on_discrete_observations_and_2x2_actions(algo, env_name):
+    """Discrete, MultiDiscrete and Dict-with-Discrete observations (SB3 one-hot encodes them: vmap cannot, so they
+    are preprocessed outside it) and a (2, 2) Box action (flattened per sample, as SB3 does): the per-sample scores
+    equal a loop of SB3's evaluate_actions, the estimate train() steps along equals the estimator applied to the
+    loop's scores, and training runs and moves the policy."""
+    env = make_vec_env(SPACE_ENVS[env_name], n_envs=2, seed=0)
+    policy = "MultiInputPolicy" if env_name == "dict_with_discrete" else "MlpPolicy"
+    model = algo(policy, env, n_episodes=4, seed=0, policy_kwargs={"net_arch": [8]})
+    checked = []
+    original_train = model.train
+
+    def train():
+        samples = model.rollout_buffer.result
+        loop = _loop_scores(model.policy, model.actor_params, samples.observations, samples.actions)
+        scores = model._scores(samples)
+        np.testing.assert_allclose(scores.numpy(), loop.numpy(), rtol=1e-5, atol=1e-6)
+        if algo is REINFORCE:
+            expected = reinforce_gradient(loop, samples.segment, samples.segment_returns.double(), model.baseline)
+        else:
+            expected = gpomdp_gradient(
+                loop,
+                samples.segment,
+                samples.timesteps,
+                samples.rewards.double(),
+                samples.discounts.double(),
+                samples.n_segments,
+                model.baseline,
+            )
+        got = model.gradient_estimate(samples)
+        np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=1e-4, atol=1e-6)
+        assert float(got.norm()) > 0
+        checked.append(True)
+        original_train()
+
+    model.train = train
+    before = th.cat([p.detach().flatten() for p in model.actor_params])
+    model.learn(48)
+    assert len(checked) >= 2
+    assert not th.equal(before, th.cat([p.detach().flatten() for p in model.actor_params]))
+
+
+def test_scores_of_a_one_hot_softmax_policy_are_the_closed_form():
+    """Discrete(10) observations one-hot encoded, a linear softmax policy (net_arch=[]): the score of (s, a) is
+    (e_a - pi(.|s)) x' for the weights and e_a - pi(.|s) for the bias, x = onehot(s)."""
+    env = IdentityEnv(10)
+    policy = ActorCriticPolicy(env.observation_space, env.action_space, lambda _: 1e-3, net_arch=[])
+    with th.no_grad():
+        policy.action_net.weight.normal_(0, 0.5)
+    params = [policy.action_net.weight, policy.action_net.bias]
+    obs = th.tensor([0, 3, 3, 9, 5])
+    actions = th.tensor([1, 3, 0, 9, 2])
+    scores = per_sample_scores(policy, params, obs, actions, discrete=True)
+    x = th.nn.functional.one_hot(obs, 10).float()
+    with th.no_grad():
+        pi = th.softmax(x @ policy.action_net.weight.T + policy.action_net.bias, dim=1)
+    residual = th.nn.functional.one_hot(actions, 10).float() - pi
+    expected = th.cat([(residual[:, :, None] * x[:, None, :]).reshape(5, -1), residual], dim=1)
+    np.testing.assert_allclose(scores.numpy(), expected.numpy(), rtol=1e-5, atol=1e-7)
+    assert policy.observation_space == env.observation_space  # the space swapped for the vmapped pass is restored

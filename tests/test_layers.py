@@ -72,3 +72,16 @@ def test_imports_go_down_the_layers_only():
             if target in LAYERS and LAYERS[target] > own:
                 upward.append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {name}")
     assert upward == []
+
+
+def test_test_modules_import_no_other_test_module():
+    """Shared test code lives in helper modules (``tests/helpers.py``, ``tests/envs.py``,
+    ``tests/linear_quadratic.py``): a test module importing another would run (and collect) it twice."""
+    offenders = []
+    for path in sorted((PACKAGE.parent / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [f"{path.name}: {n}" for n in names if n.split(".")[-1].startswith("test_")]
+    assert not offenders, offenders

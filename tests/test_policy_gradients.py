@@ -1,7 +1,9 @@
 """The action-based algorithms: NAC's direction against the dense F^-1 g, eNAC against the exact natural gradient,
-learning (TRPO and NAC solve InvertedPendulum, GPOMDP with a baseline beats REINFORCE without), SB3 behaviour."""
+learning (TRPO and NAC solve InvertedPendulum, GPOMDP with a baseline beats REINFORCE without), SB3 behaviour
+(tensorboard run names, learn without an env, (2, 2) Box actions, schedules of every step size)."""
 
 import copy
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -10,11 +12,23 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import EvalCallback, StopTrainingOnRewardThreshold
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.utils import FloatSchedule, LinearSchedule, get_linear_fn, get_schedule_fn
 from stable_baselines3.common.vec_env import VecNormalize
-from test_gradient_estimators import GAMMA, HORIZON, MU0, SIGMA0, A, B, LinearQuadratic, Q, R, exact_gradient
 
+import sb3_policysearch.nac.nac as nac_module
+import sb3_policysearch.trpo.trpo as trpo_module
 from sb3_policysearch import GPOMDP, NAC, REINFORCE, TRPO
 from sb3_policysearch.common.policy_gradient import actor_parameters
+from tests.envs import Box2x2ActionEnv
+from tests.linear_quadratic import GAMMA, HORIZON, MU0, SIGMA0, A, B, LinearQuadratic, Q, R, exact_gradient
+
+ALGOS = [REINFORCE, GPOMDP, NAC, TRPO]
+
+
+def _small(algo, **extra):
+    """Small rollouts and nets: complete episodes for REINFORCE and GPOMDP, n_steps for NAC and TRPO."""
+    kwargs = {"n_episodes": 2} if algo in (REINFORCE, GPOMDP) else {"n_steps": 32, "n_critic_updates": 1}
+    return {"seed": 0, "policy_kwargs": {"net_arch": [8]}, **kwargs, **extra}
 
 
 def _set_policy(model, w=(-1.0, -1.0), b=0.5):
@@ -212,3 +226,157 @@ def test_multi_input_cnn_policy_with_a_shared_extractor(algo):
     first, again, other = train(0), train(0), train(1)
     assert th.equal(first, again)
     assert not th.equal(first, other)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_tensorboard_runs_are_named_after_the_algorithm(algo, tmp_path):
+    """SB3's PPO logs to PPO_1, PPO_2, ...; so do these (not to SB3's default OnPolicyAlgorithm_1); an explicit
+    tb_log_name wins."""
+    model = algo(
+        "MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1, seed=0), tensorboard_log=str(tmp_path), **_small(algo)
+    )
+    model.learn(32)
+    model.learn(32, reset_num_timesteps=True)
+    model.learn(32, tb_log_name="mine")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([f"{algo.__name__}_1", f"{algo.__name__}_2", "mine_1"])
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_learn_without_an_env_names_set_env(algo, tmp_path):
+    """A model loaded without an env: learn says to call set_env (SB3: a bare AssertionError); after set_env it
+    learns."""
+    env = make_vec_env("Pendulum-v1", n_envs=1, seed=0)
+    algo("MlpPolicy", env, **_small(algo)).save(tmp_path / "m.zip")
+    loaded = algo.load(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match=r"model\.set_env\(env\)"):
+        loaded.learn(32)
+    loaded.set_env(env)
+    loaded.learn(32)
+    assert loaded.num_timesteps >= 32 and loaded._n_updates == 1
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_2x2_box_actions_are_flattened_as_sb3_does(algo):
+    """A (2, 2) Box action: the batch's log-probabilities equal SB3's evaluate_actions on the flattened actions
+    and, before the update, the log-probabilities recorded while acting; the per-sample scores sum to the gradient
+    of the summed log-probabilities; the update moves the policy; predict gives (2, 2) actions."""
+    env = make_vec_env(Box2x2ActionEnv, n_envs=2, seed=0, env_kwargs={"horizon": 8, "terminate": False})
+    model = algo("MlpPolicy", env, **_small(algo))
+    original_train, checked = model.train, []
+
+    def train():
+        samples = model.rollout_buffer.result
+        assert samples.actions.shape[1:] == (2, 2)
+        flat = samples.actions.reshape(samples.n_samples, 4)
+        log_prob = model._log_prob(samples.observations, samples.actions)
+        _, sb3_log_prob, _ = model.policy.evaluate_actions(samples.observations, flat)
+        np.testing.assert_allclose(log_prob.detach().numpy(), sb3_log_prob.detach().numpy(), rtol=1e-6)
+        np.testing.assert_allclose(log_prob.detach().numpy(), samples.old_log_prob.numpy(), rtol=1e-5, atol=1e-5)
+        total = th.autograd.grad(log_prob.sum(), model.actor_params)
+        np.testing.assert_allclose(
+            model._scores(samples).sum(0).numpy(), th.cat([g.flatten() for g in total]).numpy(), rtol=1e-4, atol=1e-5
+        )
+        checked.append(True)
+        original_train()
+
+    model.train = train
+    before = th.cat([p.detach().flatten() for p in model.actor_params])
+    model.learn(64)
+    assert checked
+    assert not th.equal(before, th.cat([p.detach().flatten() for p in model.actor_params]))
+    action, _ = model.predict(env.reset())
+    assert action.shape == (2, 2, 2)
+
+
+# ------------------------------------------------------------------ schedules of every step size
+def _record_train(model, record):
+    """Wrap train() to record, after each update, the progress it ran at and what it used."""
+    original = model.train
+
+    def train():
+        progress = model._current_progress_remaining
+        original()
+        record.append((progress, dict(model.logger.name_to_value), model.policy.optimizer.param_groups[0]["lr"]))
+
+    model.train = train
+
+
+def _expected(schedule, progress):
+    with warnings.catch_warnings():  # SB3 2.x deprecates get_schedule_fn for FloatSchedule (the same values)
+        warnings.simplefilter("ignore", UserWarning)
+        via_get_schedule_fn = get_schedule_fn(schedule)(progress)
+    assert via_get_schedule_fn == FloatSchedule(schedule)(progress)
+    return via_get_schedule_fn
+
+
+@pytest.mark.parametrize(("algo", "name", "module"), [(TRPO, "target_kl", trpo_module), (NAC, "epsilon", nac_module)])
+def test_a_linear_schedule_sets_the_kl_bound_and_the_critic_learning_rate_of_each_update(
+    algo, name, module, monkeypatch
+):
+    """TRPO's target_kl and NAC's epsilon (and the critic's learning rate) follow SB3 schedules: the KL bound that
+    each update hands to the natural step (and TRPO's line search) is the schedule at that update's
+    progress_remaining, as SB3's get_schedule_fn gives it, and is logged; NAC's step then takes about that KL."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        kl_bound = get_linear_fn(0.02, 0.002, 1.0)
+    lr = LinearSchedule(1e-3, 1e-4, 1.0)
+    used = []
+    real_step_size = module.natural_step_size
+    monkeypatch.setattr(
+        module, "natural_step_size", lambda d, fd, max_kl: used.append(max_kl) or real_step_size(d, fd, max_kl)
+    )
+    if algo is TRPO:
+        real_search = module.kl_line_search
+        monkeypatch.setattr(module, "kl_line_search", lambda *a, **k: used.append(a[3]) or real_search(*a, **k))
+    env = make_vec_env("Pendulum-v1", n_envs=1, seed=0)
+    model = algo("MlpPolicy", env, learning_rate=lr, **{name: kl_bound}, **_small(algo))
+    record = []
+    _record_train(model, record)
+    model.learn(32 * 5)
+    progress = [p for p, _, _ in record]
+    assert len(progress) == 5 and progress[0] == pytest.approx(0.8) and progress[-1] == 0.0
+    per_update = 2 if algo is TRPO else 1
+    assert used == [_expected(kl_bound, p) for p in progress for _ in range(per_update)]
+    assert [logged[f"train/{name}"] for _, logged, _ in record] == [_expected(kl_bound, p) for p in progress]
+    assert [rate for _, _, rate in record] == [_expected(lr, p) for p in progress]
+    assert [logged["train/learning_rate"] for _, logged, _ in record] == [_expected(lr, p) for p in progress]
+    if algo is NAC:  # the quadratic model of the KL: the step taken is about the bound (falls 10x over the run)
+        ratios = [logged["train/kl"] / _expected(kl_bound, p) for p, logged, _ in record[:-1]]
+        assert all(0.5 < r < 2.0 for r in ratios), ratios
+
+
+@pytest.mark.parametrize("algo", [REINFORCE, GPOMDP])
+def test_a_learning_rate_schedule_scales_each_gradient_step(algo):
+    """REINFORCE and GPOMDP with SGD and a linear learning-rate schedule: each update moves the actor by exactly
+    lr(progress_remaining) times the gradient estimate, lr as SB3's get_schedule_fn gives it."""
+    lr = lambda progress: 0.01 * progress + 0.001  # noqa: E731 (a plain callable, as SB3 accepts)
+    kwargs = _small(algo, learning_rate=lr, policy_kwargs={"net_arch": [8], "optimizer_class": th.optim.SGD})
+    model = algo("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1, seed=0), **kwargs)
+    steps = []
+    original = model.train
+
+    def train():
+        progress = model._current_progress_remaining
+        gradient = model.gradient_estimate(model.rollout_buffer.result).float()
+        before = th.cat([p.detach().flatten() for p in model.actor_params])
+        original()
+        after = th.cat([p.detach().flatten() for p in model.actor_params])
+        steps.append((progress, gradient, after - before))
+
+    model.train = train
+    model.learn(2 * 200 * 3)
+    assert len(steps) == 3
+    for progress, gradient, moved in steps:
+        np.testing.assert_allclose(moved.numpy(), _expected(lr, progress) * gradient.numpy(), rtol=1e-4, atol=1e-7)
+        assert float(gradient.norm()) > 0
+    assert steps[0][0] > steps[-1][0]
+
+
+def test_a_schedule_that_turns_negative_is_refused_at_that_update():
+    model = NAC("MlpPolicy", "Pendulum-v1", epsilon=lambda progress: progress - 0.5, **_small(NAC))
+    with pytest.raises(ValueError, match=r"schedule of epsilon gave -0\.\d+ at progress_remaining"):
+        model.learn(32 * 4)
+    with pytest.raises(ValueError, match="target_kl must be positive"):
+        TRPO("MlpPolicy", "Pendulum-v1", target_kl=0.0)
+    with pytest.raises(TypeError, match="epsilon must be a positive number or a schedule"):
+        NAC("MlpPolicy", "Pendulum-v1", epsilon="0.01")

@@ -21,11 +21,15 @@ computed by the algorithms through a surrogate loss, without per-sample scores.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 from typing import Any
 
+import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from torch.func import functional_call, grad, vmap
 from torch.utils._pytree import tree_map
 
@@ -40,8 +44,36 @@ class _LogProb(th.nn.Module):
         self.policy, self.discrete = policy, discrete
 
     def forward(self, obs: Any, actions: th.Tensor) -> th.Tensor:
-        acts = actions.long().flatten() if self.discrete else actions
+        # SB3's distributions take Box actions flattened, (n, prod(shape)), as its rollout buffer stores them
+        acts = actions.long().flatten() if self.discrete else actions.reshape(actions.shape[0], -1)
         return self.policy.get_distribution(obs).log_prob(acts)
+
+
+def _has_categorical_part(space: spaces.Space) -> bool:
+    """Whether SB3 one-hot encodes (part of) observations of ``space`` (``F.one_hot`` reads the values: it cannot
+    run under ``vmap``)."""
+    if isinstance(space, spaces.Dict):
+        return any(_has_categorical_part(s) for s in space.spaces.values())
+    return isinstance(space, spaces.Discrete | spaces.MultiDiscrete)
+
+
+def _space_of(preprocessed: Any) -> spaces.Space:
+    """A float ``Box`` (``Dict`` of them) shaped like SB3-preprocessed observations, whose own preprocessing is the
+    identity (``.float()`` of float32 values)."""
+    if isinstance(preprocessed, dict):
+        return spaces.Dict({k: _space_of(v) for k, v in preprocessed.items()})
+    return spaces.Box(-np.inf, np.inf, tuple(preprocessed.shape[1:]), np.float32)
+
+
+@contextlib.contextmanager
+def _observation_space(policy: ActorCriticPolicy, space: spaces.Space) -> Iterator[None]:
+    """Swap the space that drives the policy's observation preprocessing (restored on exit)."""
+    original = policy.observation_space
+    policy.observation_space = space
+    try:
+        yield
+    finally:
+        policy.observation_space = original
 
 
 def per_sample_scores(
@@ -56,10 +88,15 @@ def per_sample_scores(
     ``torch.func.vmap(grad(...))`` (linear in ``n``; a Jacobian of the batched log-probabilities would cost one
     backward pass over the whole batch per sample). Memory is ``n x P`` floats.
 
+    Observations with a Discrete or MultiDiscrete part (also inside a Dict) are preprocessed by SB3's
+    ``preprocess_obs`` (one-hot encoding, image scaling) on the whole batch first, outside ``vmap``, and the policy
+    reads them through a float space for the vmapped pass (its preprocessing is then the identity): the same
+    values, the same scores. Other observations take the vmapped path as they are.
+
     :param policy: the policy.
     :param params: the parameters ``theta`` (e.g. the actor's), a subset of the policy's.
     :param obs: observations ``(n, ...)`` (or a dict of them).
-    :param actions: actions ``(n, ...)``.
+    :param actions: actions ``(n, ...)``; Box actions of any shape (flattened per sample, as SB3 does).
     :param discrete: the actions are indices (Discrete action space).
     :param chunk_size: samples vectorised at once (memory vs speed; None: all).
     :return: ``(n, P)`` scores, columns in the order of ``params``.
@@ -78,10 +115,15 @@ def per_sample_scores(
         return functional_call(module, values, (batched, one_action.unsqueeze(0)), tie_weights=False)[0]
 
     values = {k: p.detach() for k, p in zip(keys, params, strict=True)}
+    space_swap: contextlib.AbstractContextManager[None] = contextlib.nullcontext()
+    if _has_categorical_part(policy.observation_space):
+        obs = preprocess_obs(obs, policy.observation_space, normalize_images=policy.normalize_images)
+        space_swap = _observation_space(policy, _space_of(obs))
     validate = th.distributions.Distribution._validate_args
     th.distributions.Distribution.set_default_validate_args(False)  # value checks are control flow under vmap
     try:
-        grads = vmap(grad(log_prob), in_dims=(None, 0, 0), chunk_size=chunk_size)(values, obs, actions)
+        with space_swap:
+            grads = vmap(grad(log_prob), in_dims=(None, 0, 0), chunk_size=chunk_size)(values, obs, actions)
     finally:
         th.distributions.Distribution.set_default_validate_args(validate)
     n = actions.shape[0]

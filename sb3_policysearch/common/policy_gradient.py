@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -38,9 +38,38 @@ from sb3_policysearch.common.episode_buffer import (
     endless_episode_error,
     resolve_episode_step_cap,
 )
+from sb3_policysearch.common.gradient_estimators import per_sample_scores
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
 
-__all__ = ["LikelihoodRatioAlgorithm", "PolicyGradientAlgorithm", "actor_parameters", "distribution_kl"]
+__all__ = [
+    "LikelihoodRatioAlgorithm",
+    "PolicyGradientAlgorithm",
+    "actor_parameters",
+    "check_step_size",
+    "distribution_kl",
+]
+
+SelfPolicyGradientAlgorithm = TypeVar("SelfPolicyGradientAlgorithm", bound="PolicyGradientAlgorithm")
+
+
+def check_step_size(value: float | Schedule, name: str) -> float | Schedule:
+    """A step-size-like hyperparameter as given: a positive number (as a float) or an SB3 schedule (a callable of
+    the remaining progress, checked at each update by :meth:`PolicyGradientAlgorithm._scheduled`).
+
+    :param value: the number or schedule.
+    :param name: the hyperparameter, for the messages.
+    :return: ``float(value)`` for a number, else the schedule.
+    """
+    if callable(value):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise TypeError(
+            f"{name} must be a positive number or a schedule (a callable of progress_remaining, e.g. SB3's "
+            f"LinearSchedule), got {type(value).__name__}"
+        )
+    if not float(value) > 0:
+        raise ValueError(f"{name} must be positive, got {value}")
+    return float(value)
 
 
 def actor_parameters(policy: BasePolicy, exclude_shared: bool = True) -> list[th.nn.Parameter]:
@@ -150,6 +179,9 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         "MultiInputPolicy": MultiInputActorCriticPolicy,
         "LinearGaussianPolicy": LinearGaussianPolicy,
     }
+    #: the step-size-like hyperparameters that take an SB3 schedule (each evaluated at every update and logged as
+    #: ``train/<name>``; ``learning_rate`` through SB3's ``lr_schedule``, the others through ``<name>_schedule``)
+    schedulable: ClassVar[tuple[str, ...]] = ("learning_rate",)
     policy: ActorCriticPolicy
     rollout_buffer: EpisodeRolloutBuffer  # type: ignore[assignment]
 
@@ -252,6 +284,40 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         """
         super().set_parameters(*args, **kwargs)
         self._split_parameters()
+
+    def learn(
+        self: SelfPolicyGradientAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfPolicyGradientAlgorithm:
+        """SB3's on-policy ``learn``: collect a rollout, then :meth:`train`, until ``total_timesteps`` are counted.
+
+        :param total_timesteps: env steps to count (the last rollout is completed).
+        :param callback: SB3 callback(s).
+        :param log_interval: dump the logs every this many rollouts.
+        :param tb_log_name: tensorboard run name (default: the class name, e.g. ``TRPO_1``).
+        :param reset_num_timesteps: start counting from 0 (False: continue, e.g. after ``load``).
+        :param progress_bar: show a progress bar.
+        :return: the model.
+        """
+        if self.env is None:
+            name = type(self).__name__
+            raise ValueError(
+                f"this {name} model has no environment to learn from (it was loaded without one): call "
+                f"model.set_env(env) first, or load it with {name}.load(path, env=env)"
+            )
+        return super().learn(
+            total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
 
     def _setup_learn(
         self,
@@ -452,14 +518,71 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         return lambda: distribution_kl(old, self.policy.get_distribution(obs)).mean()
 
     def _action_for_log_prob(self, actions: th.Tensor) -> th.Tensor:
-        """Actions in the shape the SB3 distribution's ``log_prob`` expects (flat indices for Discrete).
+        """Actions in the shape the SB3 distribution's ``log_prob`` expects: flat indices for Discrete, else one
+        row per sample (a multi-dimensional Box action flattened, as SB3's rollout buffer stores it).
 
-        :param actions: stored actions.
+        :param actions: stored actions ``(n, ...)``.
         :return: actions for ``log_prob``.
         """
         if isinstance(self.action_space, spaces.Discrete):
             return actions.long().flatten()
-        return actions
+        return actions.reshape(actions.shape[0], -1)
+
+    def _log_prob(self, obs: Any, actions: th.Tensor) -> th.Tensor:
+        """``log pi(a_i | s_i)`` of a batch under the current policy (differentiable in its parameters).
+
+        :param obs: observations (a tensor or a dict of them).
+        :param actions: the actions taken, as stored.
+        :return: ``(n,)`` log-probabilities (summed over the action dimensions).
+        """
+        return self.policy.get_distribution(obs).log_prob(self._action_for_log_prob(actions))
+
+    def _scores(self, samples: EpisodeSamples) -> th.Tensor:
+        """The per-sample scores ``grad log pi(a_t | s_t)`` of the rollout with respect to ``actor_params``
+        (:func:`~sb3_policysearch.common.gradient_estimators.per_sample_scores`), in float64 for the estimators.
+
+        :param samples: the rollout.
+        :return: ``(n, P)`` scores.
+        """
+        return per_sample_scores(
+            self.policy,
+            self.actor_params,
+            samples.observations,
+            samples.actions,
+            discrete=isinstance(self.action_space, spaces.Discrete),
+        ).double()
+
+    @staticmethod
+    def _advantages(samples: EpisodeSamples, normalize: bool) -> th.Tensor:
+        """GAE's advantages of the rollout, standardised ``(A - mean A) / (std A + 1e-8)`` when asked (and there is
+        more than one sample).
+
+        :param samples: the rollout.
+        :param normalize: standardise.
+        :return: ``(n,)`` advantages.
+        """
+        advantages = samples.advantages
+        if normalize and advantages.numel() > 1:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        return advantages
+
+    def _scheduled(self, schedule: Schedule, name: str) -> float:
+        """A step-size-like hyperparameter at this update: ``schedule(progress_remaining)`` (SB3's convention, 1 at the
+        start of ``learn`` and 0 at its end), checked and logged as ``train/<name>``. A schedule may reach 0 (a linear
+        one ending at 0 gives 0 at the last update, whose step then is 0), not go below it.
+
+        :param schedule: the hyperparameter's schedule (``FloatSchedule`` of the number or callable given).
+        :param name: the hyperparameter.
+        :return: its value.
+        """
+        value = schedule(self._current_progress_remaining)
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(
+                f"the schedule of {name} gave {value} at progress_remaining={self._current_progress_remaining:.4g}: "
+                f"it must stay a finite number >= 0 over the whole run (check the schedule's end value and sign)"
+            )
+        self.logger.record(f"train/{name}", value)
+        return value
 
     def _begin_train(self) -> EpisodeSamples:
         """The collected rollout, checked; the policy in training mode and the learning rate updated.

@@ -23,7 +23,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -42,6 +42,7 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
+from sb3_policysearch import search
 from sb3_policysearch.common.checkpoint import save_with_state
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.common.vec_env import OBSERVATION_TRANSFORMS
@@ -188,9 +189,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
     """
 
     #: the search optimizer class (a subclass sets it)
-    optimizer_class: ClassVar[type[Any] | None] = None
+    optimizer_class: ClassVar[type[search.SearchOptimizer] | None] = None
     #: the contextual optimizer class used with ``context=...`` (None: the algorithm has no contextual form)
-    contextual_optimizer_class: ClassVar[type[Any] | None] = None
+    contextual_optimizer_class: ClassVar[type[search.ContextualSearchOptimizer] | None] = None
     #: the hyperparameters that may be SB3 schedules of the progress remaining (the optimizer's step sizes)
     schedulable: ClassVar[tuple[str, ...]] = ()
     #: the hyperparameters the user set (a named argument off its default, or a ``search_kwargs`` entry)
@@ -298,7 +299,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.obs_normalizer: ObsNormalizer | None = None
         self._episode_rng: np.random.Generator | None = None
         self._search_state: dict[str, Any] | None = None
-        self.search: Any  # a SearchOptimizer, or a ContextualSearchOptimizer with context=...
+        #: the search optimizer (a ContextualSearchOptimizer with context=...)
+        self.search: search.AskTellOptimizer[Any]
         self._predict_actors: dict[int, BatchedActor] = {}
         self.actor: ActorParameters
         self.batched: BatchedActor | None = None
@@ -365,7 +367,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self.env is not None:
             self._make_batched()
 
-    def _make_search(self, mean: np.ndarray, seed: int, population_size: int | None) -> Any:
+    def _make_search(self, mean: np.ndarray, seed: int, population_size: int | None) -> search.AskTellOptimizer[Any]:
         """A fresh search optimizer of this algorithm (its contextual form with ``context``).
 
         :param mean: its initial mean.
@@ -374,6 +376,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :return: the optimizer.
         """
         optimizer_class = self._optimizer_class()
+        # (the optimizers' constructors differ beyond these arguments)
+        factory: Callable[..., search.AskTellOptimizer[Any]] = optimizer_class
         kwargs = optimizer_kwargs(type(self).__name__, optimizer_class, self.search_kwargs, self._explicit_search_keys)
         spec = self._context_spec()
         if spec is not None:
@@ -381,7 +385,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         elif "generation_offsets" in inspect.signature(optimizer_class).parameters:
             # under common random numbers returns compare within a generation only
             kwargs["generation_offsets"] = self.common_random_numbers
-        return optimizer_class(
+        return factory(
             self.actor.dim,
             mean=mean,
             sigma=self.sigma,
@@ -390,7 +394,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             **kwargs,
         )
 
-    def _optimizer_class(self) -> type[Any]:
+    def _optimizer_class(self) -> type[search.AskTellOptimizer[Any]]:
         """The optimizer class this model builds: the contextual form with ``context=...``."""
         optimizer_class = self.optimizer_class if self.context is None else self.contextual_optimizer_class
         if optimizer_class is None:
@@ -436,7 +440,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         assert spec is not None, "a context dimension needs context=..."
         return spec.context_dim()
 
-    def _default_population(self, optimizer_class: type[Any]) -> int | None:
+    def _default_population(self, optimizer_class: type[search.AskTellOptimizer[Any]]) -> int | None:
         """The optimizer's default population, rounded up to a multiple of the env slots (and of the candidates
         per context when contextual; even), so that the last round of a generation does not leave slots idle."""
         default = getattr(optimizer_class, "default_population_size", None)
@@ -636,7 +640,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
                         raise ValueError(
                             "per-step rewards are for non-contextual optimizers; this search is contextual"
                         )
-                    stats = self.search.tell(thetas, returns, step_rewards=step_rewards)
+                    # (an optimizer that takes per-step rewards: PI2-CMA, with record_step_rewards)
+                    stats = cast(Any, self.search).tell(thetas, returns, step_rewards=step_rewards)
                 else:
                     stats = self.search.tell(thetas, returns, contexts)
             except _DIVERGENCE_ERRORS as exc:
@@ -647,11 +652,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 ) from exc
             self._act_on_stop()
             # the policy holds the mean (at the generation's average context, when contextual)
-            mean = (
-                self.search.mean_for(contexts.mean(axis=0, keepdims=True))[0]
-                if contexts is not None
-                else self.search.mean
-            )
+            if isinstance(self.search, search.SearchOptimizer):
+                mean = self.search.mean
+            else:
+                assert contexts is not None
+                mean = self.search.mean_for(contexts.mean(axis=0, keepdims=True))[0]
             if not bool(np.all(np.abs(mean) <= _FLOAT32_MAX)):
                 raise SearchDivergedError(
                     f"the search mean is not finite after the update: {describe_search(self.search)}. The policy "

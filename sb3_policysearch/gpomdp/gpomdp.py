@@ -5,12 +5,11 @@ from __future__ import annotations
 from typing import Any
 
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_policysearch.common.episode_buffer import EpisodeSamples
-from sb3_policysearch.common.gradient_estimators import gpomdp_gradient, per_sample_scores
+from sb3_policysearch.common.gradient_estimators import gpomdp_gradient
 from sb3_policysearch.common.natural_gradient import flat_grad
 from sb3_policysearch.common.policy_gradient import LikelihoodRatioAlgorithm
 
@@ -28,7 +27,8 @@ class GPOMDP(LikelihoodRatioAlgorithm):
 
     :param policy: ``"MlpPolicy"``, ``"LinearGaussianPolicy"``, ... or a class.
     :param env: env, VecEnv or env id.
-    :param learning_rate: learning rate of the policy's optimizer.
+    :param learning_rate: learning rate of the policy's optimizer (a number or an SB3 schedule of the remaining
+        progress, logged as ``train/learning_rate``).
     :param n_episodes: complete episodes per update (None: ``n_steps`` per slot, only with ``baseline="value"``).
     :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
         slot has one, else 100_000); a longer one raises :class:`~sb3_policysearch.common.episode_buffer.
@@ -102,19 +102,11 @@ class GPOMDP(LikelihoodRatioAlgorithm):
         :return: ``(P,)`` estimate, in the order of ``actor_params``.
         """
         if self.baseline == "value":
-            log_prob = self.policy.get_distribution(samples.observations).log_prob(
-                self._action_for_log_prob(samples.actions)
-            )
+            log_prob = self._log_prob(samples.observations, samples.actions)
             weights = samples.discounts * (samples.returns - samples.old_values)
             return flat_grad((log_prob * weights.detach()).sum() / samples.n_segments, self.actor_params).double()
         self._require_complete_episodes(samples, f"GPOMDP with baseline={self.baseline!r}")
-        scores = per_sample_scores(
-            self.policy,
-            self.actor_params,
-            samples.observations,
-            samples.actions,
-            discrete=isinstance(self.action_space, spaces.Discrete),
-        ).double()
+        scores = self._scores(samples)
         return gpomdp_gradient(
             scores,
             samples.segment,

@@ -6,12 +6,12 @@ from collections.abc import Callable
 from typing import Any
 
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import FloatSchedule
 
 from sb3_policysearch.common.episode_buffer import EpisodeSamples
-from sb3_policysearch.common.gradient_estimators import per_sample_scores, segment_sums
+from sb3_policysearch.common.gradient_estimators import segment_sums
 from sb3_policysearch.common.natural_gradient import (
     conjugate_gradient,
     fisher_vector_product,
@@ -20,7 +20,7 @@ from sb3_policysearch.common.natural_gradient import (
     natural_step_size,
     set_flat,
 )
-from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm
+from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm, check_step_size
 
 __all__ = ["NAC"]
 
@@ -40,8 +40,10 @@ class NAC(PolicyGradientAlgorithm):
 
     :param policy: ``"MlpPolicy"``, ``"LinearGaussianPolicy"``, ... or a class.
     :param env: env, VecEnv or env id.
-    :param learning_rate: learning rate of the critic (``"fisher"``).
-    :param epsilon: KL bound of each step (mean KL per state, second-order model).
+    :param learning_rate: learning rate of the critic (``"fisher"``; a number or an SB3 schedule of the remaining
+        progress).
+    :param epsilon: KL bound of each step (mean KL per state, second-order model): a number or an SB3 schedule of
+        the remaining progress (evaluated at each update, logged as ``train/epsilon``).
     :param estimator: ``"fisher"`` or ``"enac"``.
     :param n_steps: steps per env slot per rollout (``"fisher"``).
     :param n_episodes: complete episodes per rollout (required by ``"enac"``).
@@ -68,12 +70,14 @@ class NAC(PolicyGradientAlgorithm):
     :param _init_setup_model: build the model at construction.
     """
 
+    schedulable = ("learning_rate", "epsilon")
+
     def __init__(
         self,
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         learning_rate: float | Schedule = 1e-3,
-        epsilon: float = 0.01,
+        epsilon: float | Schedule = 0.01,
         estimator: str = "fisher",
         n_steps: int = 2048,
         n_episodes: int | None = None,
@@ -101,9 +105,9 @@ class NAC(PolicyGradientAlgorithm):
             raise ValueError(f"unknown estimator {estimator!r}: choose one of {ESTIMATORS}")
         if estimator == "enac" and n_episodes is None:
             raise ValueError("estimator='enac' regresses whole-episode returns: pass n_episodes=...")
-        if not epsilon > 0:
-            raise ValueError(f"epsilon must be positive, got {epsilon}")
-        self.epsilon, self.estimator = float(epsilon), estimator
+        #: the KL bound as given (a number or a schedule); ``epsilon_schedule`` is rebuilt from it
+        self.epsilon = check_step_size(epsilon, "epsilon")
+        self.estimator = estimator
         self.cg_max_steps, self.cg_damping = int(cg_max_steps), float(cg_damping)
         self.n_critic_updates, self.batch_size = int(n_critic_updates), int(batch_size)
         self.normalize_advantage, self.enac_ridge = bool(normalize_advantage), float(enac_ridge)
@@ -142,13 +146,7 @@ class NAC(PolicyGradientAlgorithm):
         """
         if self.estimator == "enac":
             self._require_complete_episodes(samples, "eNAC")
-            scores = per_sample_scores(
-                self.policy,
-                self.actor_params,
-                samples.observations,
-                samples.actions,
-                discrete=isinstance(self.action_space, spaces.Discrete),
-            ).double()
+            scores = self._scores(samples)
             psi = segment_sums(scores, samples.segment, samples.n_segments)  # (E, P)
             returns = samples.segment_returns.double()
             centred_psi, centred_r = psi - psi.mean(0), returns - returns.mean()
@@ -157,12 +155,8 @@ class NAC(PolicyGradientAlgorithm):
             ridge = self.enac_ridge * (th.trace(cov) / cov.shape[0] + 1e-12)
             w = th.linalg.solve(cov + ridge * th.eye(cov.shape[0], dtype=cov.dtype), g)
             return w.float(), g.float()
-        advantages = samples.advantages
-        if self.normalize_advantage and advantages.numel() > 1:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-        log_prob = self.policy.get_distribution(samples.observations).log_prob(
-            self._action_for_log_prob(samples.actions)
-        )
+        advantages = self._advantages(samples, self.normalize_advantage)
+        log_prob = self._log_prob(samples.observations, samples.actions)
         g = flat_grad((log_prob * advantages).mean(), self.actor_params)
         if fisher is None:
             fisher = fisher_vector_product(self._frozen_kl(samples.observations), self.actor_params)
@@ -170,15 +164,23 @@ class NAC(PolicyGradientAlgorithm):
         w = conjugate_gradient(lambda v: undamped(v) + self.cg_damping * v, g, self.cg_max_steps)
         return w, g
 
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.epsilon_schedule = FloatSchedule(self.epsilon)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "epsilon_schedule"]
+
     def train(self) -> None:
         """One natural-gradient step to the KL bound (and the critic's regression for ``"fisher"``)."""
         samples = self._begin_train()
+        epsilon = self._scheduled(self.epsilon_schedule, "epsilon")
         mean_kl = self._frozen_kl(samples.observations)  # one frozen copy: Fisher products and the KL taken
         fvp = fisher_vector_product(mean_kl, self.actor_params)
         w, g = self.natural_direction(samples, fvp)
         if not bool(th.isfinite(w).all()):
             raise ValueError("the natural gradient is not finite: check the rewards' scale (or raise enac_ridge)")
-        step = natural_step_size(w, fvp(w), self.epsilon) * w
+        step = natural_step_size(w, fvp(w), epsilon) * w
         set_flat(self.actor_params, get_flat(self.actor_params) + step)
         with th.no_grad():
             kl = float(mean_kl())

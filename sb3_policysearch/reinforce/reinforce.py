@@ -5,12 +5,11 @@ from __future__ import annotations
 from typing import Any
 
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_policysearch.common.episode_buffer import EpisodeSamples
-from sb3_policysearch.common.gradient_estimators import per_sample_scores, reinforce_gradient
+from sb3_policysearch.common.gradient_estimators import reinforce_gradient
 from sb3_policysearch.common.policy_gradient import LikelihoodRatioAlgorithm
 
 __all__ = ["REINFORCE"]
@@ -25,7 +24,8 @@ class REINFORCE(LikelihoodRatioAlgorithm):
 
     :param policy: ``"MlpPolicy"``, ``"LinearGaussianPolicy"``, ... or a class.
     :param env: env, VecEnv or env id.
-    :param learning_rate: learning rate of the policy's optimizer.
+    :param learning_rate: learning rate of the policy's optimizer (a number or an SB3 schedule of the remaining
+        progress, logged as ``train/learning_rate``).
     :param n_episodes: complete episodes per update.
     :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
         slot has one, else 100_000); a longer one raises :class:`~sb3_policysearch.common.episode_buffer.
@@ -95,13 +95,7 @@ class REINFORCE(LikelihoodRatioAlgorithm):
         :return: ``(P,)`` estimate, in the order of ``actor_params``.
         """
         self._require_complete_episodes(samples, "REINFORCE")
-        scores = per_sample_scores(
-            self.policy,
-            self.actor_params,
-            samples.observations,
-            samples.actions,
-            discrete=isinstance(self.action_space, spaces.Discrete),
-        ).double()
+        scores = self._scores(samples)
         baseline: str | th.Tensor = self.baseline
         if self.baseline == "value":
             baseline = samples.old_values[samples.segment_starts].double()  # V(s_0) of each episode

@@ -7,7 +7,7 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import explained_variance
+from stable_baselines3.common.utils import FloatSchedule, explained_variance
 
 from sb3_policysearch.common.natural_gradient import (
     conjugate_gradient,
@@ -16,7 +16,7 @@ from sb3_policysearch.common.natural_gradient import (
     kl_line_search,
     natural_step_size,
 )
-from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm
+from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm, check_step_size
 
 __all__ = ["TRPO"]
 
@@ -37,7 +37,7 @@ class TRPO(PolicyGradientAlgorithm):
 
     :param policy: ``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``, ``"LinearGaussianPolicy"`` or a class.
     :param env: env, VecEnv or env id.
-    :param learning_rate: learning rate of the critic.
+    :param learning_rate: learning rate of the critic (a number or an SB3 schedule of the remaining progress).
     :param n_steps: steps per env slot per rollout.
     :param batch_size: critic minibatch size.
     :param gamma: discount.
@@ -48,7 +48,8 @@ class TRPO(PolicyGradientAlgorithm):
     :param line_search_max_iter: backtracking steps after the full one.
     :param n_critic_updates: critic epochs per rollout.
     :param normalize_advantage: standardise the advantages.
-    :param target_kl: the trust region ``delta`` (mean KL per state).
+    :param target_kl: the trust region ``delta`` (mean KL per state): a number or an SB3 schedule of the remaining
+        progress (evaluated at each update, logged as ``train/target_kl``).
     :param sub_sampling_factor: Fisher-vector products on every ``k``-th sample only (cheaper).
     :param n_episodes: collect complete episodes instead of ``n_steps`` per slot.
     :param max_episode_steps: the most steps one episode may take (default: the env's ``TimeLimit`` when every
@@ -66,6 +67,8 @@ class TRPO(PolicyGradientAlgorithm):
     :param _init_setup_model: build the model at construction.
     """
 
+    schedulable = ("learning_rate", "target_kl")
+
     def __init__(
         self,
         policy: str | type[ActorCriticPolicy],
@@ -81,7 +84,7 @@ class TRPO(PolicyGradientAlgorithm):
         line_search_max_iter: int = 10,
         n_critic_updates: int = 10,
         normalize_advantage: bool = True,
-        target_kl: float = 0.01,
+        target_kl: float | Schedule = 0.01,
         sub_sampling_factor: int = 1,
         n_episodes: int | None = None,
         max_episode_steps: int | None = None,
@@ -96,8 +99,7 @@ class TRPO(PolicyGradientAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if not target_kl > 0:
-            raise ValueError(f"target_kl must be positive, got {target_kl}")
+        target_kl = check_step_size(target_kl, "target_kl")
         if int(sub_sampling_factor) < 1 or int(batch_size) < 1:
             raise ValueError("sub_sampling_factor and batch_size must be >= 1")
         self.batch_size = int(batch_size)
@@ -106,7 +108,8 @@ class TRPO(PolicyGradientAlgorithm):
         self.line_search_max_iter = int(line_search_max_iter)
         self.n_critic_updates = int(n_critic_updates)
         self.normalize_advantage = bool(normalize_advantage)
-        self.target_kl = float(target_kl)
+        #: the trust region as given (a number or a schedule); ``target_kl_schedule`` is rebuilt from it
+        self.target_kl = target_kl
         self.sub_sampling_factor = int(sub_sampling_factor)
         super().__init__(
             policy,
@@ -130,16 +133,19 @@ class TRPO(PolicyGradientAlgorithm):
             _init_setup_model=_init_setup_model,
         )
 
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.target_kl_schedule = FloatSchedule(self.target_kl)
+
     def train(self) -> None:
         """One TRPO update from the collected rollout (see the class docstring)."""
         samples = self._begin_train()
+        target_kl = self._scheduled(self.target_kl_schedule, "target_kl")
         obs, actions = samples.observations, samples.actions
-        advantages = samples.advantages
-        if self.normalize_advantage and advantages.numel() > 1:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        advantages = self._advantages(samples, self.normalize_advantage)
         params = self.actor_params
         with th.no_grad():
-            old_log_prob = self.policy.get_distribution(obs).log_prob(self._action_for_log_prob(actions))
+            old_log_prob = self._log_prob(obs, actions)
         mean_kl = self._frozen_kl(obs)
         if self.sub_sampling_factor == 1:
             kl_for_fisher = mean_kl
@@ -148,14 +154,14 @@ class TRPO(PolicyGradientAlgorithm):
             kl_for_fisher = self._frozen_kl({k: v[sub] for k, v in obs.items()} if isinstance(obs, dict) else obs[sub])
 
         def surrogate() -> th.Tensor:
-            log_prob = self.policy.get_distribution(obs).log_prob(self._action_for_log_prob(actions))
+            log_prob = self._log_prob(obs, actions)
             return (th.exp(log_prob - old_log_prob) * advantages).mean()
 
         surrogate_old = surrogate()
         g = flat_grad(surrogate_old, params)
         fvp = fisher_vector_product(kl_for_fisher, params, self.cg_damping)
         direction = conjugate_gradient(fvp, g, self.cg_max_steps)
-        full_step = natural_step_size(direction, fvp(direction), self.target_kl) * direction
+        full_step = natural_step_size(direction, fvp(direction), target_kl) * direction
         baseline = float(surrogate_old.detach())
 
         def evaluate() -> tuple[float, float]:
@@ -166,7 +172,7 @@ class TRPO(PolicyGradientAlgorithm):
             params,
             full_step,
             evaluate,
-            self.target_kl,
+            target_kl,
             expected_improvement=float(g @ full_step),
             backtrack_coef=self.line_search_shrinking_factor,
             max_backtracks=self.line_search_max_iter,
@@ -191,4 +197,4 @@ class TRPO(PolicyGradientAlgorithm):
         self.last_line_search = result
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "last_line_search"]
+        return [*super()._excluded_save_params(), "last_line_search", "target_kl_schedule"]
