@@ -132,6 +132,7 @@ def main() -> None:
     tasks = TASKS[:1] if args.quick else TASKS
     repeats = 1 if args.quick else args.repeats
     rows: list[dict[str, Any]] = []
+    load_start = os.getloadavg()
     for task in tasks:
         raw_seconds(task, 2000)  # warm-up (imports, MuJoCo)
         for algo in ALGOS:
@@ -174,6 +175,8 @@ def main() -> None:
         "n_envs": N_ENVS,
         "machine": platform.platform(),
         "processor": platform.processor(),
+        "conditions": f"load average {load_start[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+        f"({os.cpu_count()} cores)",
         "rows": rows,
     }
     (RESULTS / f"{args.out}.json").write_text(json.dumps(payload, indent=1) + "\n")
@@ -192,7 +195,12 @@ def write_markdown(payload: dict[str, Any], stem: str) -> None:
         "copies; *counted*: `num_timesteps`. *throughput*: learn()'s counted steps per second over raw "
         "`DummyVecEnv.step` with random actions (env steps per second), for as many env steps as learn() "
         "executed (wall time, and process CPU time, which a shared machine disturbs less). sb3-contrib's ARS "
-        "at its defaults on the same budget, for scale.",
+        "at its defaults on the same budget, for scale."
+        + (
+            f" Measured on a machine shared with other jobs: {payload['conditions']}."
+            if "conditions" in payload
+            else ""
+        ),
         "",
         "| task | algorithm | path | executed | counted | executed / counted | learn() s | raw s | throughput "
         "| throughput (CPU time) | mean return (last 20) |",
@@ -206,9 +214,11 @@ def write_markdown(payload: dict[str, Any], stem: str) -> None:
         )
     lines += [
         "",
-        "On Swimmer-v5 every episode lasts 1000 steps, so no slot ever waits and *before* and *after* run the "
-        "same code: the spread of their throughputs is the timing noise of the machine (a shared one gives "
-        "tens of percent), which the executed / counted column does not have.",
+        "On Swimmer-v5 every episode lasts 1000 steps, so no slot ever waits and *before* and *after* execute the "
+        "same steps; *after* steps a plain DummyVecEnv through the engine's own loop over its envs (no copies of "
+        "`DummyVecEnv.step`'s buffers and infos, a few percent of a Swimmer step). The "
+        "spread between repeats is the timing noise of a shared machine (tens of percent), which the executed / "
+        "counted column does not have.",
         "",
         f"![throughput]({stem}.png)",
         "",

@@ -11,7 +11,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecTransposeImage
 
 from sb3_policysearch import CEM, CMAES, SNES
-from sb3_policysearch.common.vec_env import SubsetSubprocVecEnv, reset_slot, subset_stepper
+from sb3_policysearch.common.vec_env import SubsetSubprocVecEnv, padded_subset_stepper, reset_slot, subset_stepper
 
 
 class VariedLengthEnv(gym.Env):
@@ -73,6 +73,62 @@ def test_subset_stepping_executes_exactly_the_counted_steps(n_episodes, crn):
     assert lengths == [ep["l"] for ep in b.ep_info_buffer]
     np.testing.assert_array_equal(a.get_actor_vector(), b.get_actor_vector())
     np.testing.assert_array_equal(a.search.mean, b.search.mean)
+
+
+class NaNRewardEnv(VariedLengthEnv):
+    """A ``VariedLengthEnv`` whose reward is NaN on its third step."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, float("nan") if self.n_steps == 3 else reward, terminated, truncated, info
+
+
+def test_padded_step_is_dummy_vec_env_step_for_the_slots_asked_for():
+    a, b = _venv(n=4), _venv(n=4)
+    a.seed(5), b.seed(5)
+    obs_a, obs_b = a.reset(), b.reset()
+    step = padded_subset_stepper(a)
+    assert step is not None
+    assert padded_subset_stepper(b) is not None
+    assert padded_subset_stepper(_venv(PlainDummyVecEnv)) is None and padded_subset_stepper(VecMonitor(_venv())) is None
+    actions = np.array([[0.5], [-0.5], [0.2], [-0.1]], dtype=np.float32)
+    all_slots, ended = np.arange(4), 0
+    for _ in range(15):  # every slot: what DummyVecEnv.step gives, every slot done at least once (lengths <= 12)
+        obs_a, rew_a, done_a, infos_a, finished, finite = step(actions, all_slots, obs_a)
+        obs_b, rew_b, done_b, infos_b = b.step(actions)
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert rew_a.dtype == rew_b.dtype and done_a.dtype == done_b.dtype
+        np.testing.assert_array_equal(rew_a, rew_b)
+        np.testing.assert_array_equal(done_a, done_b)
+        assert finished == np.flatnonzero(done_b).tolist() and finite
+        for ia, ib in zip(infos_a, infos_b, strict=True):
+            assert ia.keys() == ib.keys() and ia["TimeLimit.truncated"] == ib["TimeLimit.truncated"]
+            if "terminal_observation" in ib:
+                np.testing.assert_array_equal(ia["terminal_observation"], ib["terminal_observation"])
+        ended += len(finished)
+    assert ended >= 4
+    # a subset: the others keep their observations (the input is not changed), reward 0, not done, no info
+    before = obs_a.copy()
+    n_before = [e.n_steps for e in a.get_attr("unwrapped")]
+    obs_s, rew_s, done_s, infos_s, finished, finite = step(actions, np.array([1, 3]), obs_a)
+    np.testing.assert_array_equal(obs_a, before)
+    np.testing.assert_array_equal(obs_s[[0, 2]], before[[0, 2]])
+    np.testing.assert_array_equal(obs_s[[1, 3]], a.buf_obs[None][[1, 3]])
+    assert rew_s[0] == rew_s[2] == 0.0 and rew_s[1] >= 1.0 and rew_s[3] >= 1.0
+    assert not done_s[0] and not done_s[2] and infos_s[0] == infos_s[2] == {}
+    assert finished == np.flatnonzero(done_s).tolist() and set(finished) <= {1, 3}
+    assert [e.n_steps for e in a.get_attr("unwrapped")] == [n + d for n, d in zip(n_before, [0, 1, 0, 1], strict=True)]
+
+
+def test_padded_step_flags_a_nan_reward_and_the_engine_names_it():
+    venv = DummyVecEnv([lambda: NaNRewardEnv() for _ in range(2)])
+    step = padded_subset_stepper(venv)
+    assert step is not None
+    obs, actions = venv.reset(), np.zeros((2, 1), dtype=np.float32)
+    flags = [step(actions, np.array([0]), obs)[5] for _ in range(4)]
+    assert flags == [True, True, False, True]  # slot 0 alone steps: its third reward is NaN
+    with pytest.raises(ValueError, match="NaN or infinite rewards in VecEnv slots"):
+        CEM("LinearPolicy", DummyVecEnv([lambda: NaNRewardEnv() for _ in range(2)]), seed=0).learn(50)
 
 
 def test_monitor_sees_every_played_step_once():

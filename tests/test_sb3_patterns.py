@@ -328,7 +328,7 @@ def test_cnn_policy_on_channel_last_images(cls):
     from stable_baselines3.common.vec_env import VecTransposeImage
 
     if cls is ps.MORE:
-        pytest.skip("MORE fits a quadratic model to O(d) samples: not for 100k parameters (documented in docs)")
+        pytest.skip("MORE fits a quadratic model to O(d) samples: not for 100k parameters (docs/algorithms/more.md)")
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False)
     env.ep_length = 3
     model = cls("CnnPolicy", env, population_size=4, seed=0, normalize_obs=False)

@@ -37,6 +37,7 @@ class _Moments:
         self._sum: np.ndarray | None = None  # (rows, *shape)
         self._sumsq: np.ndarray | None = None
         self._n: np.ndarray | None = None  # (rows,)
+        self._where_shape: tuple[int, ...] = ()  # a row mask's shape against the pending sums
 
     def accumulate(self, batch: np.ndarray, mask: np.ndarray | None) -> None:
         rows = batch.shape[0]
@@ -45,13 +46,14 @@ class _Moments:
             self._sum = np.zeros((rows, *self.shape))
             self._sumsq = np.zeros((rows, *self.shape))
             self._n = np.zeros(rows)
+            self._where_shape = (rows, *([1] * len(self.shape)))
         assert self._sumsq is not None and self._n is not None
         if mask is None:
             np.add(self._sum, batch, out=self._sum)
             np.add(self._sumsq, np.square(batch, dtype=np.float64), out=self._sumsq)
             self._n += 1.0
         else:
-            where = mask.reshape(rows, *([1] * len(self.shape)))
+            where = mask.reshape(self._where_shape)
             np.add(self._sum, batch, out=self._sum, where=where)
             np.add(self._sumsq, np.square(batch, dtype=np.float64), out=self._sumsq, where=where)
             self._n += mask
@@ -123,6 +125,7 @@ class ObsNormalizer:
                 raise ValueError(f"shared normalisation keys {group} must be Box entries of one shape")
             for k in group[1:]:
                 self.moments[k] = self.moments[group[0]]
+        self._single = self.keys == [None]  # one Box: normalize() needs no dict
         self.clip = float(clip)
         self.epsilon = float(epsilon)
         self._refresh()
@@ -144,7 +147,7 @@ class ObsNormalizer:
         :param obs: array or dict of arrays, batch first.
         :return: normalised float32 observations of the same structure.
         """
-        if self.keys == [None]:
+        if self._single:
             return self._normalize_array(obs, None)
         if not self.keys:
             return obs

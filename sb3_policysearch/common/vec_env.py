@@ -9,11 +9,14 @@ When a generation's job queue is empty, the slots whose episodes ended have noth
 steps only the slots asked for, on SB3's ``DummyVecEnv`` (each ``venv.envs[i]`` with ``DummyVecEnv``'s
 bookkeeping: ``TimeLimit.truncated``, ``terminal_observation``, auto-reset on done) and on
 :class:`SubsetSubprocVecEnv`, under any number of ``VecTransposeImage``; other VecEnvs (and wrappers such as
-``VecMonitor``, whose statistics span all slots) get None: they step every slot.
+``VecMonitor``, whose statistics span all slots) get None: they step every slot. ``padded_subset_stepper`` is
+the plain ``DummyVecEnv``'s (Box observations) subset step with full-size outputs, the engine's fast path: it
+writes each stepped slot's row in place, so a step costs no gather or scatter over the slots.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -25,9 +28,11 @@ from stable_baselines3.common.vec_env.util import dict_to_obs
 
 __all__ = [
     "OBSERVATION_TRANSFORMS",
+    "PaddedStep",
     "SubsetStep",
     "SubsetSubprocVecEnv",
     "observation_transforms",
+    "padded_subset_stepper",
     "reset_slot",
     "subset_stepper",
 ]
@@ -35,6 +40,15 @@ __all__ = [
 #: ``step(actions, indices) -> (observations, rewards, dones, infos)`` of the slots ``indices`` only (one row
 #: each, in the order of ``indices``); ``actions`` has one row per slot of the VecEnv
 SubsetStep = Callable[[np.ndarray, np.ndarray], tuple[VecEnvObs, np.ndarray, np.ndarray, list[dict[str, Any]]]]
+
+#: ``step(actions, indices, obs) -> (observations, rewards, dones, infos, finished, rewards_finite)`` of every
+#: slot, only the slots ``indices`` stepped: the others keep their rows of ``obs`` (copied, not changed), reward 0,
+#: not done and an empty info; ``finished`` lists the stepped slots whose episode ended, ``rewards_finite`` says
+#: whether every reward (as the VecEnv casts it) is finite
+PaddedStep = Callable[
+    [np.ndarray, np.ndarray, np.ndarray],
+    tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]], list[int], bool],
+]
 
 #: VecEnv wrappers that transform each slot's observation without state (a slot reset passes through them)
 OBSERVATION_TRANSFORMS: tuple[type[VecEnvWrapper], ...] = (VecTransposeImage,)
@@ -142,6 +156,55 @@ def _dummy_subset_step(venv: DummyVecEnv) -> SubsetStep:
         else:
             sub_obs = dict_to_obs(venv.observation_space, {k: venv.buf_obs[k][indices] for k in keys})
         return sub_obs, buf_rews[indices], buf_dones[indices], infos
+
+    return step
+
+
+def padded_subset_stepper(venv: VecEnv) -> PaddedStep | None:
+    """The subset step of an unwrapped ``DummyVecEnv`` (that class exactly) with a Box observation space, padded to
+    every slot, or None for other VecEnvs (use :func:`subset_stepper` there).
+
+    It does what ``DummyVecEnv.step_wait`` does for the slots asked for (``TimeLimit.truncated``,
+    ``terminal_observation``, auto-reset on done, its buffers and their casts), but writes each stepped slot's row
+    straight into the padded outputs, and checks the rewards and notes the finished slots in its loop over the
+    envs: no gather or scatter over the slots, so its fixed cost per VecEnv step is a few array allocations.
+
+    :param venv: the VecEnv.
+    :return: the padded step, or None.
+    """
+    if type(venv) is not DummyVecEnv or venv.keys != [None]:
+        return None
+    envs, n_envs = venv.envs, venv.num_envs
+    buf_array: np.ndarray = venv.buf_obs[None]  # type: ignore[index]
+    buf_rews, buf_dones, buf_infos, reset_infos = venv.buf_rews, venv.buf_dones, venv.buf_infos, venv.reset_infos
+    isfinite = math.isfinite
+
+    def step(
+        actions: np.ndarray, indices: np.ndarray, obs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]], list[int], bool]:
+        new_obs = obs.copy()
+        rewards = np.zeros(n_envs, dtype=buf_rews.dtype)
+        dones = np.zeros(n_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(n_envs)]
+        finished: list[int] = []
+        finite = True
+        for i in indices.tolist():
+            env = envs[i]
+            ob, buf_rews[i], terminated, truncated, info = env.step(actions[i])
+            done = buf_dones[i] = terminated or truncated
+            info["TimeLimit.truncated"] = truncated and not terminated
+            if done:
+                info["terminal_observation"] = ob
+                ob, reset_infos[i] = env.reset()
+                finished.append(i)
+                dones[i] = True
+            buf_infos[i] = infos[i] = info
+            buf_array[i] = ob
+            new_obs[i] = buf_array[i]
+            reward = rewards[i] = buf_rews[i]
+            if not isfinite(reward):
+                finite = False
+        return new_obs, rewards, dones, infos, finished, finite
 
     return step
 

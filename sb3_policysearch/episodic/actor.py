@@ -214,6 +214,8 @@ class BatchedActor:
             params.spec.extractor, self.policy.observation_space
         )
         self.uses_fast_path = self._layers is not None and self._features is not None
+        self._discrete = isinstance(self.action_space, spaces.Discrete)
+        self._action_shape = (self.n_slots, *(self.action_space.shape or ()))
         if isinstance(self.action_space, spaces.Box):
             self._low = self.action_space.low.astype(np.float32)
             self._high = self.action_space.high.astype(np.float32)
@@ -307,16 +309,17 @@ class BatchedActor:
             that no NaN reaches the env (``np.clip`` lets NaN through).
         """
         out = self.outputs(obs)
-        if isinstance(self.action_space, spaces.Discrete):
+        if self._discrete:
             self._check_nan(out)
             return out.argmax(axis=1)
-        actions = out.reshape(self.n_slots, *(self.action_space.shape or ()))
+        actions = out.reshape(self._action_shape)
         np.maximum(actions, self._low, out=actions)
         np.minimum(actions, self._high, out=actions)
         self._check_nan(actions)
         return actions
 
     def _check_nan(self, values: np.ndarray) -> None:
-        if bool(np.isnan(values).any()):
+        # the ufunc reduction itself (ndarray.any() adds a Python-level wrapper, a fixed cost paid every step)
+        if bool(np.logical_or.reduce(np.isnan(values), axis=None)):
             rows = np.isnan(values.reshape(values.shape[0], -1)).any(axis=1)
             raise NonFiniteActionError(np.flatnonzero(rows).tolist())

@@ -12,7 +12,12 @@ subset of their slots (:func:`~sb3_policysearch.common.vec_env.subset_stepper`: 
 package's ``SubsetSubprocVecEnv``) only the playing slots step, so the env executes the steps that are counted
 and no more; other VecEnvs step every slot (the idle slots' transitions are neither counted nor read). Both
 paths give the same returns: each episode starts from a seeded reset and its slot's actions depend on its own
-observations only.
+observations only. On a plain ``DummyVecEnv`` with a Box observation space every VecEnv step (all slots playing
+or not) goes through :func:`~sb3_policysearch.common.vec_env.padded_subset_stepper`: its one loop over the
+playing envs writes their rows straight into full-size outputs, checks the rewards and lists the finished slots,
+so a step's fixed cost (a few small allocations, one observation check) does not grow with the waiting slots,
+and none of ``DummyVecEnv.step``'s copies (its deep copy of the infos) is paid; the infos handed to callbacks
+are the envs' own dicts, as on every subset step.
 
 The evaluator knows nothing of the search: a contextual search hands it a :class:`ContextDraw` (it asks for a
 candidate once the context of the candidate's first episode is known), and the engine's hooks count the steps
@@ -36,7 +41,14 @@ from sb3_policysearch.common.episode_buffer import (
     resolve_episode_step_cap,
 )
 from sb3_policysearch.common.normalization import ObsNormalizer
-from sb3_policysearch.common.vec_env import SubsetStep, observation_transforms, reset_slot, subset_stepper
+from sb3_policysearch.common.vec_env import (
+    PaddedStep,
+    SubsetStep,
+    observation_transforms,
+    padded_subset_stepper,
+    reset_slot,
+    subset_stepper,
+)
 from sb3_policysearch.episodic.actor import BatchedActor, NonFiniteActionError
 
 __all__ = ["UNCHANGED", "ContextDraw", "Evaluation", "PopulationEvaluator", "SearchDivergedError", "job_seeds"]
@@ -162,6 +174,7 @@ class PopulationEvaluator:
         self.max_episode_steps = max_episode_steps
         self._transforms = observation_transforms(env)
         self._subset_step: SubsetStep | None = subset_stepper(env) if subset_stepping else None
+        self._padded_step: PaddedStep | None = padded_subset_stepper(env) if subset_stepping else None
 
     def reset_slot(self, slot: int, seed: int) -> Any:
         """Reset one slot with a seed.
@@ -240,25 +253,34 @@ class PopulationEvaluator:
             start(slot, next_job)
             next_job += 1
         n_finished = 0
-        n_active = int((slot_job >= 0).sum())
-        playing = np.flatnonzero(slot_job >= 0)  # (updated when a slot goes idle)
+        active = slot_job >= 0  # (both updated when a slot goes idle)
+        n_active = int(active.sum())
+        playing = np.flatnonzero(active)
         episodes, successes = self.episodes, self.successes
         normalizer = self.normalizer
+        padded_step, subset_step = self._padded_step, self._subset_step
+        finished: list[int] | None = None  # the slots whose episode ended, when the step lists them
         while n_finished < n_jobs:
             try:
                 if normalizer is None:
                     actions = batched.act(obs)
                 else:
                     actions = batched.act(normalizer.normalize(obs))
-                    normalizer.accumulate(obs, None if n_active == n_slots else slot_job >= 0)
+                    normalizer.accumulate(obs, None if n_active == n_slots else active)
             except NonFiniteActionError as exc:
                 self._raise_non_finite_actions(exc, slot_job, job_cand, thetas)
-            if self._subset_step is None or n_active == n_slots:
-                obs, rewards, dones, infos = env.step(actions)
+            if padded_step is not None:  # a plain DummyVecEnv: its loop over the playing envs does the bookkeeping
+                obs, rewards, dones, infos, finished, rewards_finite = padded_step(actions, playing, obs)
                 check_observations(obs, note=UNCHANGED)
+                if not rewards_finite:
+                    check_rewards(rewards, note=UNCHANGED)
             else:
-                obs, rewards, dones, infos = self._step_playing(obs, actions, playing)
-            check_rewards(rewards, note=UNCHANGED)
+                if subset_step is None or n_active == n_slots:
+                    obs, rewards, dones, infos = env.step(actions)
+                    check_observations(obs, note=UNCHANGED)
+                else:
+                    obs, rewards, dones, infos = self._step_playing(obs, actions, playing)
+                check_rewards(rewards, note=UNCHANGED)
             self.count_steps(n_active)
             n_steps += 1
             if n_steps - oldest_start >= step_cap:
@@ -276,10 +298,13 @@ class PopulationEvaluator:
                 {"actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
             ):
                 return None
-            if not dones.any():
+            if finished is None:
+                if not dones.any():
+                    continue
+                finished = np.flatnonzero(dones & active).tolist()
+            elif not finished:
                 continue
-            for done_slot in np.flatnonzero(dones & (slot_job >= 0)):
-                slot = int(done_slot)
+            for slot in finished:
                 job_returns[slot_job[slot]] = ep_return[slot]
                 if record:
                     job_rewards[slot_job[slot]] = ep_rewards[slot, : n_steps - int(ep_start[slot])].copy()
@@ -296,9 +321,11 @@ class PopulationEvaluator:
                     next_job += 1
                 else:
                     slot_job[slot] = -1
+                    active[slot] = False
                     n_active -= 1
-                    playing = np.flatnonzero(slot_job >= 0)
-            oldest_start = int(ep_start[slot_job >= 0].min()) if n_active else n_steps
+                    playing = np.flatnonzero(active)
+            finished = None
+            oldest_start = int(ep_start[active].min()) if n_active else n_steps
         step_rewards = None
         if record:
             padded = np.zeros((n_jobs, max(len(r) for r in job_rewards)))
