@@ -33,6 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 import torch as th
+from fingerprint import StepCounter  # (benchmarks/ is on sys.path when a script of it runs)
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -47,21 +48,6 @@ N_ENVS = 8
 class PlainDummyVecEnv(DummyVecEnv):
     """A ``DummyVecEnv`` the engine does not step by subset (it is not ``DummyVecEnv`` exactly): the plain path,
     every slot steps on every VecEnv step, as before issue 13."""
-
-
-class StepCounter:
-    """Counts the ``env.step`` calls of each env copy of a DummyVecEnv (what the envs executed)."""
-
-    def __init__(self, venv: DummyVecEnv):
-        self.n = 0
-        for e in venv.envs:
-            original = e.step
-
-            def step(action: Any, _original: Any = original) -> Any:
-                self.n += 1
-                return _original(action)
-
-            e.step = step  # type: ignore[method-assign]
 
 
 def make(task: str, plain: bool) -> DummyVecEnv:

@@ -429,30 +429,7 @@ def test_auto_wrap(model_class, env_id):
     assert_trained(model, 100)
 
 
-@pytest.mark.parametrize("model_class", MODEL_LIST, ids=IDS)
-@pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
-@pytest.mark.parametrize("device", ["cpu", "cuda", "auto"])
-def test_predict(model_class, env_id, device):
-    if device == "cuda" and not th.cuda.is_available():
-        pytest.skip("CUDA not available")
-    # Test detection of different shapes by the predict method
-    model = model_class("MlpPolicy", env_id, device=device)
-    # Check that the policy is on the right device
-    assert get_device(device).type == model.policy.device.type
-
-    env = gym.make(env_id)
-    vec_env = DummyVecEnv([lambda: gym.make(env_id), lambda: gym.make(env_id)])
-
-    obs, _ = env.reset()
-    action, _ = model.predict(obs)
-    assert isinstance(action, np.ndarray)
-    assert action.shape == env.action_space.shape
-    assert env.action_space.contains(action)
-
-    vec_env_obs = vec_env.reset()
-    action, _ = model.predict(vec_env_obs)
-    assert isinstance(action, np.ndarray)
-    assert action.shape[0] == vec_env_obs.shape[0]
+# SB3's test_predict runs over the whole registry in tests/test_sb3_patterns.py
 
 
 @pytest.mark.parametrize("model_class", MODEL_LIST, ids=IDS)

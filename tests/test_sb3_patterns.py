@@ -130,7 +130,7 @@ def test_multidimensional_box_action(cls):
 
 # ------------------------------------------------------------------ test_predict.py
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
-@pytest.mark.parametrize("cls", EPISODIC, ids=EPISODIC_NAMES)  # action-based: tests/test_pg_parity.py
+@pytest.mark.parametrize("cls", CLASSES, ids=NAMES)
 def test_predict(cls, env_id):
     """SB3's test_predict: one observation gives one action of the action space's shape; a VecEnv batch a batch."""
     model = cls("MlpPolicy", env_id, **small(cls, n_envs=8 if episodic(cls) else 1))

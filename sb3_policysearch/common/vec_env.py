@@ -127,25 +127,37 @@ class SubsetSubprocVecEnv(SubprocVecEnv):
         return _stack_obs(obs, self.observation_space), np.stack(rews), np.stack(dones), list(infos)
 
 
+def _step_env(venv: DummyVecEnv, i: int, action: np.ndarray) -> tuple[Any, dict[str, Any], bool]:
+    """``DummyVecEnv.step_wait``'s bookkeeping for its env ``i``: step it, set ``TimeLimit.truncated``, keep the
+    ``terminal_observation`` and reset on done; the reward, done and info go into the VecEnv's buffers.
+
+    :param venv: the DummyVecEnv.
+    :param i: the env.
+    :param action: its action.
+    :return: its next observation (the reset one after a done, not yet in ``buf_obs``), its info and done.
+    """
+    ob, venv.buf_rews[i], terminated, truncated, info = venv.envs[i].step(action)
+    done = venv.buf_dones[i] = terminated or truncated
+    info["TimeLimit.truncated"] = truncated and not terminated
+    if done:
+        info["terminal_observation"] = ob
+        ob, venv.reset_infos[i] = venv.envs[i].reset()
+    venv.buf_infos[i] = info
+    return ob, info, done
+
+
 def _dummy_subset_step(venv: DummyVecEnv) -> SubsetStep:
     """The subset step of a ``DummyVecEnv``: ``DummyVecEnv.step_wait`` for the envs asked for only, through its
     buffers (so observations and rewards are cast as it casts them). The infos are the envs' own dicts (fresh
     ones each step), not copies."""
-    keys, envs, save_obs = venv.keys, venv.envs, venv._save_obs
-    buf_rews, buf_dones, buf_infos, reset_infos = venv.buf_rews, venv.buf_dones, venv.buf_infos, venv.reset_infos
+    keys, save_obs = venv.keys, venv._save_obs
+    buf_rews, buf_dones = venv.buf_rews, venv.buf_dones
     buf_array = venv.buf_obs[None] if keys == [None] else None  # type: ignore[index]
 
     def step(actions: np.ndarray, indices: np.ndarray) -> tuple[VecEnvObs, np.ndarray, np.ndarray, list[dict]]:
         infos = []
         for i in indices.tolist():
-            env = envs[i]
-            obs, buf_rews[i], terminated, truncated, info = env.step(actions[i])
-            done = buf_dones[i] = terminated or truncated
-            info["TimeLimit.truncated"] = truncated and not terminated
-            if done:
-                info["terminal_observation"] = obs
-                obs, reset_infos[i] = env.reset()
-            buf_infos[i] = info
+            obs, info, _done = _step_env(venv, i, actions[i])
             if buf_array is not None:
                 buf_array[i] = obs
             else:
@@ -174,9 +186,9 @@ def padded_subset_stepper(venv: VecEnv) -> PaddedStep | None:
     """
     if type(venv) is not DummyVecEnv or venv.keys != [None]:
         return None
-    envs, n_envs = venv.envs, venv.num_envs
+    n_envs = venv.num_envs
     buf_array: np.ndarray = venv.buf_obs[None]  # type: ignore[index]
-    buf_rews, buf_dones, buf_infos, reset_infos = venv.buf_rews, venv.buf_dones, venv.buf_infos, venv.reset_infos
+    buf_rews = venv.buf_rews
     isfinite = math.isfinite
 
     def step(
@@ -189,16 +201,11 @@ def padded_subset_stepper(venv: VecEnv) -> PaddedStep | None:
         finished: list[int] = []
         finite = True
         for i in indices.tolist():
-            env = envs[i]
-            ob, buf_rews[i], terminated, truncated, info = env.step(actions[i])
-            done = buf_dones[i] = terminated or truncated
-            info["TimeLimit.truncated"] = truncated and not terminated
+            ob, info, done = _step_env(venv, i, actions[i])
             if done:
-                info["terminal_observation"] = ob
-                ob, reset_infos[i] = env.reset()
                 finished.append(i)
                 dones[i] = True
-            buf_infos[i] = infos[i] = info
+            infos[i] = info
             buf_array[i] = ob
             new_obs[i] = buf_array[i]
             reward = rewards[i] = buf_rews[i]

@@ -714,7 +714,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """Re-initialise the search distribution: the optimizer's own ``restart()`` when it has one (CMA-ES's
         IPOP restart: initial mean and step size, twice the population), else a fresh optimizer at the initial
         mean and ``sigma``, seeded from the old one's RNG."""
-        own = getattr(self.search, "restart", None) or getattr(self.search, "_restart", None)
+        own = getattr(self.search, "restart", None)
         if callable(own):
             own()
         else:
