@@ -18,7 +18,7 @@ from sb3_policysearch.search.duals import solve_reps_dual_with_values
 from sb3_policysearch.search.gaussian import ContextualGaussian, default_context_features
 from sb3_policysearch.search.linalg import cholesky
 from sb3_policysearch.search.surrogate import quadratic_features
-from sb3_policysearch.search.utils import mixture_log_weights
+from sb3_policysearch.search.utils import copy_history, load_history, mixture_log_weights
 
 __all__ = ["ContextualREPSOptimizer"]
 
@@ -126,12 +126,12 @@ class ContextualREPSOptimizer(ContextualSearchOptimizer):
 
     def _extra_state(self) -> dict[str, Any]:
         state = super()._extra_state()
-        state["history"] = [tuple(a.copy() for a in h) for h in self._history]
+        state["history"] = copy_history(self._history)
         return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         super()._load_extra_state(state)
-        self._history = [tuple(np.asarray(a) for a in h) for h in state.get("history", [])]  # type: ignore[misc]
+        self._history = load_history(state)  # type: ignore[assignment]
 
 
 def _weighted_gain(

@@ -14,7 +14,7 @@ from sb3_policysearch.search.duals import (
     weights_kl,
 )
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
-from sb3_policysearch.search.utils import mixture_log_weights
+from sb3_policysearch.search.utils import copy_history, load_history, mixture_log_weights
 
 __all__ = ["REPSOptimizer"]
 
@@ -139,9 +139,9 @@ class REPSOptimizer(SearchOptimizer):
 
     def _extra_state(self) -> dict[str, Any]:
         state = super()._extra_state()
-        state["history"] = [tuple(a.copy() for a in h) for h in self._history]
+        state["history"] = copy_history(self._history)
         return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         super()._load_extra_state(state)
-        self._history = [tuple(np.asarray(a) for a in h) for h in state["history"]]  # type: ignore[misc]
+        self._history = load_history(state)  # type: ignore[assignment]

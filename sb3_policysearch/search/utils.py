@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -11,7 +12,9 @@ __all__ = [
     "centered_ranks",
     "check_returns",
     "check_thetas",
+    "copy_history",
     "exponential_weights",
+    "load_history",
     "mixture_log_weights",
     "returns_are_flat",
     "tie_average",
@@ -159,3 +162,22 @@ def mixture_log_weights(log_p: np.ndarray, log_q: np.ndarray) -> np.ndarray:
     """
     log_u = log_p - (np.logaddexp.reduce(log_q, axis=0) - np.log(log_q.shape[0]))
     return log_u - np.logaddexp.reduce(log_u)
+
+
+def copy_history(history: Sequence[tuple[np.ndarray, ...]]) -> list[tuple[np.ndarray, ...]]:
+    """The reused samples of earlier generations (REPS and contextual REPS keep ``(thetas, returns, ...)`` per
+    generation) as copies, for a ``state_dict``.
+
+    :param history: one tuple of arrays per generation.
+    :return: the same, copied.
+    """
+    return [tuple(a.copy() for a in h) for h in history]
+
+
+def load_history(state: dict[str, Any]) -> list[tuple[np.ndarray, ...]]:
+    """The reused samples from a state written by :func:`copy_history` (none when the state has no history).
+
+    :param state: the optimizer's state.
+    :return: one tuple of arrays per generation.
+    """
+    return [tuple(np.asarray(a) for a in h) for h in state.get("history", [])]
