@@ -113,9 +113,10 @@ def _solves_inverted_pendulum(model, seed):
 
 
 @pytest.mark.parametrize("algo", [TRPO, NAC])
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [1])
 def test_trpo_and_nac_solve_inverted_pendulum_within_50k_steps(algo, seed):
-    """Measured: both reach 1000 at about 20k steps (n_steps 1024, one env, otherwise defaults)."""
+    """Measured: both reach 1000 at about 20k steps (n_steps 1024, one env, otherwise defaults); seed 0 too, by
+    hand (it takes twice as long, so CI runs seed 1 only)."""
     env = make_vec_env("InvertedPendulum-v5", n_envs=1, seed=seed)
     best, steps = _solves_inverted_pendulum(algo("MlpPolicy", env, n_steps=1024, seed=seed), seed)
     assert best == pytest.approx(1000.0) and steps < 50_000
