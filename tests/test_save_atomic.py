@@ -78,6 +78,9 @@ def test_atomic_write_refuses_a_folder(tmp_path):
 
 _CHILD = """
 import sys, resource, signal
+# a process started from an xdist worker inherits SIGINT ignored (Python then installs no KeyboardInterrupt
+# handler): restore the default, as in a process started from a shell
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from stable_baselines3.common.env_util import make_vec_env
 from sb3_policysearch import CEM
 model = CEM("LinearPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), seed=0)
