@@ -1,6 +1,7 @@
 """sb3_policysearch: policy search (episodic and action-based) for Stable-Baselines3."""
 
 from sb3_policysearch.common.checkpoint import load_checkpoint
+from sb3_policysearch.envs import register_envs
 from sb3_policysearch.episodic import CEM, CMAES, MORE, PGPE, PI2CMA, REPS, RWR, SNES, TRCMAES, XNES, EpisodicAlgorithm
 from sb3_policysearch.gpomdp import GPOMDP
 from sb3_policysearch.nac import NAC
@@ -12,6 +13,7 @@ from sb3_policysearch.version import __version__
 
 for _algorithm in (CEM, CMAES, GPOMDP, MORE, NAC, PGPE, PI2CMA, REINFORCE, REPS, RWR, SNES, TRCMAES, TRPO, XNES):
     register_algorithm(_algorithm)
+register_envs()
 
 __all__ = [
     "ALGORITHMS",

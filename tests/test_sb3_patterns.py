@@ -269,6 +269,51 @@ def test_rollout_success_rate(cls):
         assert logger.dumped["rollout/success_rate"] == pytest.approx(expected)
 
 
+class EpisodeEndSuccesses(gym.Wrapper):
+    """Notes the env's own ``info["is_success"]`` at each episode's end."""
+
+    def __init__(self, env: gym.Env, seen: list[bool]):
+        super().__init__(env)
+        self.seen = seen
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            self.seen.append(bool(info["is_success"]))
+        return obs, reward, terminated, truncated, info
+
+
+def _success_task(task: str, seen: list[bool]) -> gym.Env:
+    if task.startswith("robosuite/"):
+        return EpisodeEndSuccesses(gym.make(task, horizon=4), seen)
+    ps.envs.ensure_registered(task)
+    env = gym.make(task, max_episode_steps=4)
+    env.unwrapped.distance_threshold = 0.1  # so that random reaching succeeds in some episodes, not all
+    return EpisodeEndSuccesses(env, seen)
+
+
+@pytest.mark.parametrize("task", ["FetchReachDense-v4", "robosuite/Lift-Panda-v0"])
+@pytest.mark.parametrize("cls", CLASSES, ids=NAMES)
+def test_rollout_success_rate_on_the_robot_tasks(cls, task):
+    """Every algorithm logs ``rollout/success_rate`` from the robot task's own flag: the mean of the flags at
+    the last (up to ``stats_window_size``) episode ends."""
+    if task.startswith("robosuite/"):
+        pytest.importorskip("robosuite")
+    seen: list[bool] = []
+    env = DummyVecEnv([lambda: Monitor(_success_task(task, seen))])
+    kwargs = small(cls)
+    if not episodic(cls) and "n_steps" in kwargs:
+        kwargs["n_steps"] = 8
+    policy = "MultiInputPolicy" if isinstance(env.observation_space, spaces.Dict) else "MlpPolicy"
+    model = cls(policy, env, stats_window_size=20, **kwargs)
+    logger = InMemoryLogger()
+    model.set_logger(logger)
+    model.learn(total_timesteps=40, log_interval=1)
+    finished = len(model.ep_success_buffer)
+    assert finished >= 2 and seen[-finished:] == list(model.ep_success_buffer)
+    assert logger.dumped["rollout/success_rate"] == pytest.approx(np.mean(seen[-finished:][-20:]))
+
+
 # ------------------------------------------------------------------ test_tensorboard.py
 @pytest.mark.parametrize("cls", CLASSES, ids=NAMES)
 def test_tensorboard_run_is_named_after_the_algorithm(cls, tmp_path):

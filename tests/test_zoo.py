@@ -174,6 +174,7 @@ def test_every_shipped_config_builds_its_algorithm(algo, env_id):
     params = dict(yaml.safe_load(config_path(algo).read_text())[env_id])
     assert float(params.pop("n_timesteps")) > 0
     n_envs = params.pop("n_envs", 1)
+    params.pop("normalize", None)  # rl_zoo3's VecNormalize switch, not an argument of the algorithm
     if isinstance(params.get("policy_kwargs"), str):  # rl-zoo evaluates these strings
         params["policy_kwargs"] = eval(params["policy_kwargs"])
     ensure_registered(env_id)

@@ -22,3 +22,9 @@ FetchReachDense-v4:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: GoalErrorPolicy
+# robosuite's benchmark setting (Panda, OSC_POSE, horizon 500, control_freq 20, shaped reward): docs/manipulation.md
+robosuite/Lift-Panda-v0: &robosuite
+  n_envs: 8
+  n_timesteps: !!float 5e5
+  policy: LinearPolicy
+robosuite/Door-Panda-v0: *robosuite

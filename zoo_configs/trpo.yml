@@ -28,3 +28,15 @@ Swimmer-v5:
   n_steps: 2048
   gamma: 0.9999
   gae_lambda: 0.95
+# robosuite's benchmark setting (Panda, OSC_POSE, horizon 500, control_freq 20, shaped reward): docs/manipulation.md
+robosuite/Lift-Panda-v0: &robosuite
+  n_envs: 1
+  n_timesteps: !!float 5e5
+  policy: MlpPolicy
+  normalize: true
+  n_steps: 2048
+  batch_size: 128
+  gamma: 0.99
+  gae_lambda: 0.95
+  n_critic_updates: 20
+robosuite/Door-Panda-v0: *robosuite

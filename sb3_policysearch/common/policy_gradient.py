@@ -328,7 +328,7 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if self._episode_timesteps is None or bool(np.all(self._last_episode_starts)):
+        if self._episode_timesteps is None or bool(np.all(np.asarray(self._last_episode_starts))):
             self._episode_timesteps = np.zeros(self.n_envs, dtype=np.int64)
         return out
 

@@ -6,7 +6,29 @@ import importlib
 
 import gymnasium as gym
 
-__all__ = ["ensure_registered"]
+from sb3_policysearch.envs.robosuite_tasks import (
+    ROBOSUITE_ROBOTS,
+    ROBOSUITE_TASKS,
+    RobosuiteEnv,
+    register_robosuite_envs,
+    robosuite_env_id,
+)
+
+__all__ = [
+    "ROBOSUITE_ROBOTS",
+    "ROBOSUITE_TASKS",
+    "RobosuiteEnv",
+    "ensure_registered",
+    "register_envs",
+    "robosuite_env_id",
+]
+
+
+def register_envs() -> None:
+    """Register the package's own env ids with Gymnasium (``import sb3_policysearch`` does it; no simulator is
+    imported until an env is made): ``robosuite/<Task>-Panda-v0``."""
+    register_robosuite_envs()
+
 
 # env id prefixes and the package whose import registers them
 _PROVIDERS: dict[str, str] = {
@@ -27,6 +49,8 @@ def ensure_registered(env_id: str) -> None:
     """
     if env_id in gym.registry or ":" in env_id:
         return
+    if env_id.startswith("robosuite/"):
+        register_envs()
     for prefix, module in _PROVIDERS.items():
         if env_id.startswith(prefix):
             try:

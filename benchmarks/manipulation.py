@@ -1,0 +1,218 @@
+"""robosuite manipulation benchmark: Lift and Door with a Panda arm in robosuite's own benchmark setting.
+
+OSC_POSE controller, horizon 500, control_freq 20, shaped reward (the defaults of ``robosuite/<Task>-Panda-v0``).
+Each cell (algorithm, task, seed) trains with the shipped ``zoo_configs/<algo>.yml`` entry (SB3's PPO: the same
+rollout settings as our TRPO entry, SB3's defaults otherwise) and stops every ``--chunk`` env steps to evaluate
+the deterministic (mean) policy for 5 episodes on a separately seeded env and to save a checkpoint. A cell that
+finds its checkpoint continues from it, so one 500k run (~1 h at ~7 ms per step) can be split across sessions.
+
+    OMP_NUM_THREADS=1 python benchmarks/manipulation.py --algo trpo --task Lift --seed 0      # one cell
+    OMP_NUM_THREADS=1 python benchmarks/manipulation.py --render                           # tables and curves
+
+Results: ``results/manipulation/<algo>_<task>_s<seed>.json`` (the curve; kept in git with the checkpoint of an
+unfinished cell), ``results/manipulation.md`` and ``results/manipulation.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import time
+from typing import Any
+
+import numpy as np
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+CELLS = RESULTS / "manipulation"
+CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
+#: SAC's published numbers (robosuite v1.5 benchmark, Panda, OSC_POSE): return at 0.5M steps and final
+PUBLISHED_SAC = {"Lift": (304.0, 398.0), "Door": (432.0, 362.0)}
+EVAL_EPISODES = 5
+
+
+def env_id(task: str) -> str:
+    return f"robosuite/{task}-Panda-v0"
+
+
+def config(algo: str, task: str) -> dict[str, Any]:
+    """The hyperparameters of a cell: the shipped zoo entry (PPO: TRPO's rollout settings, SB3's defaults)."""
+    from sb3_policysearch import hub
+
+    name = "trpo" if algo == "ppo" else algo
+    entry = hub.read_plain_yaml(CONFIGS / f"{name}.yml")[env_id(task)]
+    params = hub.sanitize_config(dict(entry), f"zoo_configs/{name}.yml")
+    if algo == "ppo":
+        keep = ("n_envs", "n_timesteps", "policy", "normalize", "n_steps", "gamma", "gae_lambda")
+        params = {key: value for key, value in params.items() if key in keep}
+        params["batch_size"] = 64  # SB3's PPO default
+    return params
+
+
+def make_model(algo: str, task: str, seed: int, params: dict[str, Any]) -> tuple[Any, Any]:
+    """The model and its training env for a fresh cell."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_policysearch import ALGORITHMS
+
+    params = dict(params)
+    n_envs = int(params.pop("n_envs", 1))
+    params.pop("n_timesteps")
+    normalize = params.pop("normalize", False)
+    policy = params.pop("policy")
+    env = make_vec_env(env_id(task), n_envs=n_envs, seed=seed)
+    if normalize:
+        env = VecNormalize(env, **(normalize if isinstance(normalize, dict) else {}))
+    cls = PPO if algo == "ppo" else ALGORITHMS[algo]
+    return cls(policy, env, seed=seed, verbose=0, **params), env
+
+
+def evaluate(model: Any, task: str, seed: int) -> tuple[float, float]:
+    """Mean return and success rate of the deterministic policy over :data:`EVAL_EPISODES` episodes."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = make_vec_env(env_id(task), n_envs=1, seed=seed)
+    train_norm = model.get_vec_normalize_env()
+    if train_norm is not None:
+        env = VecNormalize(env, training=False, norm_reward=False)
+        env.obs_rms = train_norm.obs_rms
+    returns, successes, total = [], [], 0.0
+    obs = env.reset()
+    while len(returns) < EVAL_EPISODES:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, done, info = env.step(action)
+        total += float(env.get_original_reward()[0]) if train_norm is not None else float(reward[0])
+        if done[0]:
+            returns.append(total)
+            successes.append(float(info[0].get("is_success", False)))
+            total = 0.0
+    env.close()
+    return float(np.mean(returns)), float(np.mean(successes))
+
+
+def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[str, Any]:
+    """Train one cell to ``steps`` env steps (continuing from its checkpoint), evaluating every ``chunk``."""
+    from stable_baselines3 import PPO
+
+    from sb3_policysearch import ALGORITHMS, hub
+
+    CELLS.mkdir(parents=True, exist_ok=True)
+    stem = f"{algo}_{task}_s{seed}"
+    record_path, model_path, stats_path = (CELLS / f"{stem}{ext}" for ext in (".json", ".zip", ".vecnorm.json"))
+    params = config(algo, task)
+    record: dict[str, Any] = {"algo": algo, "task": task, "seed": seed, "budget": steps, "config": params}
+    record.update(evals=[], train_s=0.0, eval_steps=0)
+    model, env = make_model(algo, task, seed, params)
+    if model_path.is_file() and record_path.is_file():
+        record = json.loads(record_path.read_text())
+        cls = PPO if algo == "ppo" else ALGORITHMS[algo]
+        if model.get_vec_normalize_env() is not None:
+            env = hub.load_vec_normalize(stats_path, env.venv, training=True)
+        model = hub.load_checkpoint(model_path, algo=cls, env=env, seed=seed + len(record["evals"]))
+        print(f"{stem}: continuing at {model.num_timesteps} steps", flush=True)
+    while model.num_timesteps < steps:
+        start = time.perf_counter()
+        model.learn(min(chunk, steps - model.num_timesteps), reset_num_timesteps=False)
+        record["train_s"] += time.perf_counter() - start
+        mean, success = evaluate(model, task, 10_000 + seed)
+        record["eval_steps"] += EVAL_EPISODES * 500
+        train = [ep["r"] for ep in model.ep_info_buffer] if model.ep_info_buffer else [float("nan")]
+        record["evals"].append(
+            {"steps": model.num_timesteps, "return": mean, "success": success, "train_return": float(np.mean(train))}
+        )
+        model.save(model_path)
+        normalize = model.get_vec_normalize_env()
+        if normalize is not None:
+            hub.save_vec_normalize(normalize, stats_path)
+        record_path.write_text(json.dumps(record, indent=1))
+        print(
+            f"{stem}: {model.num_timesteps} steps, eval {mean:.1f} success {success:.2f} ({record['train_s']:.0f} s)",
+            flush=True,
+        )
+    for path in (model_path, stats_path):  # a finished cell keeps its curve only
+        path.unlink(missing_ok=True)
+    return record
+
+
+def render() -> None:
+    """``results/manipulation.md`` and ``.png`` from the finished and unfinished cells."""
+    records = [json.loads(path.read_text()) for path in sorted(CELLS.glob("*.json")) if ".vecnorm" not in path.name]
+    lines = [
+        "| task | algorithm | seeds | eval return at 500k, mean [min, max] | success at 500k | "
+        "SAC published (0.5M / final) | steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for task in PUBLISHED_SAC:
+        for algo in dict.fromkeys(r["algo"] for r in records):
+            cell = [r for r in records if r["algo"] == algo and r["task"] == task and r["evals"]]
+            done = [r for r in cell if r["evals"][-1]["steps"] >= r["budget"]]
+            if not cell:
+                continue
+            if done:
+                rets = [r["evals"][-1]["return"] for r in done]
+                succ = np.mean([r["evals"][-1]["success"] for r in done])
+                result = f"{np.mean(rets):.1f} [{min(rets):.1f}, {max(rets):.1f}]"
+            else:
+                result, succ = "running", float("nan")
+            partial = [f"{r['evals'][-1]['steps'] // 1000}k" for r in cell if r not in done]
+            speed = np.mean([r["evals"][-1]["steps"] / r["train_s"] for r in cell])
+            sac = PUBLISHED_SAC[task]
+            lines.append(
+                f"| {task} | {algo} | {len(done)} done{', unfinished at ' + ', '.join(partial) if partial else ''} "
+                f"| {result} | {succ:.2f} | {sac[0]:.0f} / {sac[1]:.0f} | {speed:.0f} |"
+            )
+    lines += [
+        "",
+        "`OMP_NUM_THREADS=1 python benchmarks/manipulation.py --algo A --task T --seed S` per cell (one core each, "
+        f"two at a time); eval = deterministic policy, {EVAL_EPISODES} episodes on an env seeded 10000 + seed; "
+        "steps/s = training env steps per second of training (evaluations excluded).",
+    ]
+    (RESULTS / "manipulation.md").write_text("\n".join(lines) + "\n")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), squeeze=False)
+    for col, task in enumerate(PUBLISHED_SAC):
+        for record in (r for r in records if r["task"] == task and r["evals"]):
+            x = [e["steps"] for e in record["evals"]]
+            label = f"{record['algo']} s{record['seed']}"
+            axes[0][col].plot(x, [e["return"] for e in record["evals"]], label=label)
+            axes[1][col].plot(x, [e["success"] for e in record["evals"]], label=label)
+        axes[0][col].axhline(PUBLISHED_SAC[task][0], color="k", ls="--", lw=0.8, label="SAC at 0.5M (published)")
+        axes[0][col].set_title(f"{task} (Panda, OSC_POSE)")
+        axes[0][col].set_ylabel("eval return")
+        axes[1][col].set_ylabel("eval success rate")
+        axes[1][col].set_xlabel("env steps")
+        axes[0][col].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "manipulation.png", dpi=80)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=["trpo", "ppo", "cmaes"])
+    parser.add_argument("--task", choices=list(PUBLISHED_SAC))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=500_000)
+    parser.add_argument("--chunk", type=int, default=50_000)
+    parser.add_argument("--render", action="store_true", help="only rewrite the table and the plot")
+    args = parser.parse_args()
+    if not args.render:
+        if args.algo is None or args.task is None:
+            parser.error("--algo and --task are required (or --render)")
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        run_cell(args.algo, args.task, args.seed, args.steps, args.chunk)
+    render()
+
+
+if __name__ == "__main__":
+    main()
