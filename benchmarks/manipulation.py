@@ -152,18 +152,22 @@ def render() -> None:
             done = [r for r in cell if r["evals"][-1]["steps"] >= r["budget"]]
             if not cell:
                 continue
+            sac = PUBLISHED_SAC[task]
+            speed = np.mean([r["evals"][-1]["steps"] / r["train_s"] for r in cell])
             if done:
                 rets = [r["evals"][-1]["return"] for r in done]
-                succ = np.mean([r["evals"][-1]["success"] for r in done])
+                succ = f"{np.mean([r['evals'][-1]['success'] for r in done]):.2f}"
                 result = f"{np.mean(rets):.1f} [{min(rets):.1f}, {max(rets):.1f}]"
             else:
-                result, succ = "running", float("nan")
-            partial = [f"{r['evals'][-1]['steps'] // 1000}k" for r in cell if r not in done]
-            speed = np.mean([r["evals"][-1]["steps"] / r["train_s"] for r in cell])
-            sac = PUBLISHED_SAC[task]
+                result, succ = "", ""
+            partial = [
+                f"s{r['seed']} at {r['evals'][-1]['steps'] // 1000}k: {r['evals'][-1]['return']:.1f}"
+                for r in cell
+                if r not in done
+            ]
+            seeds = f"{len(done)} done" + (f"; unfinished {', '.join(partial)}" if partial else "")
             lines.append(
-                f"| {task} | {algo} | {len(done)} done{', unfinished at ' + ', '.join(partial) if partial else ''} "
-                f"| {result} | {succ:.2f} | {sac[0]:.0f} / {sac[1]:.0f} | {speed:.0f} |"
+                f"| {task} | {algo} | {seeds} | {result} | {succ} | {sac[0]:.0f} / {sac[1]:.0f} | {speed:.0f} |"
             )
     lines += [
         "",

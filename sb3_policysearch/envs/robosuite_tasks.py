@@ -175,8 +175,9 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
 
     :param task: the robosuite task (``"Lift"``, ``"Door"``, ...; one of robosuite's ``ALL_ENVIRONMENTS``).
     :param robots: the robot (``"Panda"``, ``"Sawyer"``, ...): one single-arm robot.
-    :param controller: the controller (see :func:`_controller_config`; default: the robot's own, OSC_POSE for
-        Panda as in robosuite's benchmark).
+    :param controller: None (the robot's own: OSC_POSE for Panda, as in robosuite's benchmark), an arm
+        controller name (``"OSC_POSE"``, ``"JOINT_POSITION"``...), a composite controller name, a ``.json`` path
+        or a config dict.
     :param horizon: steps per episode; the last one is a truncation.
     :param control_freq: policy steps per second of simulated time.
     :param reward_shaping: robosuite's dense reward (True) or its sparse success reward.
