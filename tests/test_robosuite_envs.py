@@ -152,6 +152,10 @@ def test_image_observations():
     assert env.observation_space.contains(obs) and obs["agentview_image"].std() > 5
     sb3_check_env(env, warn=False)
     env.close()
+    state_only = gym.make(LIFT, horizon=10, use_camera_obs=True, obs_keys=["object-state"])
+    (camera,) = [o for k, o in state_only.unwrapped.robosuite_env._observables.items() if k.endswith("_image")]
+    assert not camera.is_enabled()  # not rendered at every step for nothing
+    state_only.close()
     only_image = gym.make(LIFT, horizon=10, use_camera_obs=True, obs_keys=["agentview_image"])
     assert only_image.observation_space.shape == (84, 84, 3)  # a single image: CnnPolicy
     sb3_check_env(only_image, warn=False)
@@ -181,6 +185,11 @@ def test_controller_and_kwargs_pass_through():
     assert inner.control_freq == 10 and not inner.reward_shaping and env.metadata["render_fps"] == 10
     assert env.unwrapped.horizon == inner.horizon == 10
     env.close()
+    old_style = gym.make(LIFT, horizon=10, controller={"type": "OSC_POSITION", "kp": 100})  # robosuite 1.4's form
+    arm = old_style.unwrapped.robosuite_env.robots[0].part_controllers["right"]
+    assert old_style.action_space.shape == (4,) and type(arm).__name__ == "OperationalSpaceController"
+    assert np.all(arm.kp == 100)
+    old_style.close()
     sawyer = gym.make(LIFT, horizon=10, robots="Sawyer")
     assert sawyer.unwrapped.robosuite_env.robots[0].name == "Sawyer"
     sawyer.close()
@@ -196,6 +205,14 @@ def test_controller_and_kwargs_pass_through():
         ({"controller": "NOT_A_CONTROLLER"}, "unknown robosuite controller"),
         ({"obs_keys": ["no_such_key"]}, "not among"),
         ({"ignore_done": False}, "set by RobosuiteEnv"),
+        ({"reward_scal": 1.0}, "takes no argument reward_scal"),
+        ({"robots": "Pandaa"}, "unknown robosuite robot"),
+        ({"obs_keys": []}, "obs_keys is empty"),
+        ({"obs_keys": ["agentview_image"]}, "need use_camera_obs=True"),
+        ({"control_freq": "20"}, "control_freq"),
+        ({"use_camera_obs": True, "camera_heights": 0}, "camera_heights"),
+        ({"use_camera_obs": True, "camera_names": ["agentview", "agentview"]}, "repeated cameras"),
+        ({"controller": {"kp": 150}}, "'body_parts'"),
     ],
 )
 def test_bad_arguments_are_named(kwargs, message):
@@ -210,14 +227,29 @@ def test_bad_actions_are_named():
         env.step(np.zeros(3))
     with pytest.raises(ValueError, match="NaN"):
         env.step(np.full(7, np.nan))
+    with pytest.raises(ValueError, match="real numbers"):
+        env.step(np.zeros(7, complex))
+    with pytest.raises(ValueError, match=r"shape \(7,\)"):
+        env.step([[1.0, 2.0], [3.0]])
+    assert env.step([0.0] * 7)[3] is False  # a list of numbers is an action
     env.close()
 
 
-def test_unknown_task_is_named():
+def test_unknown_and_two_arm_tasks_are_named():
     from sb3_policysearch.envs import RobosuiteEnv
 
-    with pytest.raises(ValueError, match="unknown robosuite task"):
-        RobosuiteEnv("NotATask")
+    for task in ("NotATask", "TwoArmLift"):
+        with pytest.raises(ValueError, match="single-arm tasks"):
+            RobosuiteEnv(task)
+
+
+def test_a_closed_env_says_so():
+    env = gym.make(LIFT, horizon=10)
+    env.reset(seed=0)
+    env.close()
+    env.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        env.reset()
 
 
 @pytest.mark.parametrize(("algo", "steps", "threshold"), [("cmaes", 2400, 1.0), ("trpo", 2400, 0.6)])

@@ -23,6 +23,7 @@ install; numba keeps the result next to robosuite's sources, or in ``NUMBA_CACHE
 from __future__ import annotations
 
 import contextlib
+import inspect
 import logging
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -137,23 +138,33 @@ def _controller_config(suite: Any, controller: str | dict[str, Any] | None, robo
     :param suite: the robosuite module.
     :param controller: None (the robot's default: OSC_POSE arm and gripper for Panda), an arm controller
         name (``"OSC_POSE"``, ``"OSC_POSITION"``, ``"JOINT_VELOCITY"``, ``"JOINT_POSITION"``, ``"JOINT_TORQUE"``,
-        ``"IK_POSE"``: the robot's default with each arm's controller replaced), a composite controller name
-        (``"BASIC"``...), a path to a robosuite controller ``.json`` file, or a full composite config dict.
+        ``"IK_POSE"``) or one arm controller's config dict (robosuite 1.4's form, with ``"type"``): the robot's
+        default with each arm's controller replaced; a composite controller name (``"BASIC"``...), a path to a
+        robosuite controller ``.json`` file, or a full composite config dict (with ``"body_parts"``).
     :param robot: the robot name.
     :return: the config dict for ``suite.make(controller_configs=...)``.
     :raises ValueError: for a name robosuite does not know.
     """
     if isinstance(controller, dict):
-        return controller
+        if "body_parts" in controller:
+            return controller
+        if controller.get("type") not in suite.ALL_PART_CONTROLLERS:
+            raise ValueError(
+                "a controller dict is robosuite's composite config (with 'body_parts') or one arm controller's "
+                f"config (with 'type' one of {', '.join(suite.ALL_PART_CONTROLLERS)}); got keys {sorted(controller)}"
+            )
     if controller is None:
         with _quiet_robosuite(logging.WARNING):
             return dict(suite.load_composite_controller_config(controller=None, robot=robot))
-    if not isinstance(controller, str):
+    if not isinstance(controller, (str, dict)):
         raise ValueError(f"controller must be a name, a .json path or a config dict, got {type(controller).__name__}")
-    if controller in suite.ALL_PART_CONTROLLERS:
+    if isinstance(controller, dict) or controller in suite.ALL_PART_CONTROLLERS:
         with _quiet_robosuite(logging.WARNING):
             config = dict(suite.load_composite_controller_config(controller=None, robot=robot))
-            arm = suite.load_part_controller_config(default_controller=controller)
+            default = suite.load_part_controller_config(
+                default_controller=controller["type"] if isinstance(controller, dict) else controller
+            )
+        arm = {**default, **controller} if isinstance(controller, dict) else default  # a dict overrides defaults
         body_parts = {}
         for name, part in config["body_parts"].items():
             if name in ("right", "left"):  # the arms; a gripper config rides on its arm
@@ -173,8 +184,9 @@ def _controller_config(suite: Any, controller: str | dict[str, Any] | None, robo
 class RobosuiteEnv(gym.Env[Any, np.ndarray]):
     """A single-arm robosuite task as a Gymnasium env (see the module docstring for what it fixes).
 
-    :param task: the robosuite task (``"Lift"``, ``"Door"``, ...; one of robosuite's ``ALL_ENVIRONMENTS``).
-    :param robots: the robot (``"Panda"``, ``"Sawyer"``, ...): one single-arm robot.
+    :param task: a single-arm robosuite task (``"Lift"``, ``"Door"``, ...; robosuite's ``ALL_ENVIRONMENTS`` but
+        the ``TwoArm`` ones).
+    :param robots: the robot (``"Panda"``, ``"Sawyer"``, ...), by name.
     :param controller: None (the robot's own: OSC_POSE for Panda, as in robosuite's benchmark), an arm
         controller name (``"OSC_POSE"``, ``"JOINT_POSITION"``...), a composite controller name, a ``.json`` path
         or a config dict.
@@ -196,13 +208,14 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
     :param render_height: height of :meth:`render`'s image.
     :param hard_reset: rebuild the MuJoCo model on every reset (robosuite's default; 100x slower resets).
     :param seed: seeds the episodes of ``reset`` calls without a seed (None: fresh entropy).
-    :param model_seed: seeds what robosuite draws when it builds the MuJoCo model (Lift's cube size, a random
-        object of the ``*Single`` tasks): with ``hard_reset=False`` the model is built once, so every env of a
-        config is the same robot scene and ``reset(seed=s)`` the same initial state in any copy.
+    :param model_seed: seeds what robosuite draws when it builds the MuJoCo model (Lift's cube size): with
+        ``hard_reset=False`` the model is built once, so every env of a config is the same robot scene and
+        ``reset(seed=s)`` the same initial state in any copy. (The object of the ``*Single`` tasks is drawn per
+        episode, from the reset seed.)
     :param suite_kwargs: further ``robosuite.make`` arguments (``reward_scale``, ``initialization_noise``,
         ``table_full_size``, a task's own options...).
-    :raises ValueError: for an unknown task, a multi-robot request, a bad horizon, frequency, key or
-        render mode.
+    :raises ValueError: for an unknown task or robot, a multi-robot request, a robosuite argument the task does
+        not take, a bad horizon, frequency, image size, key or render mode.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -239,8 +252,23 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
             raise ValueError(f"these envs take one single-arm robot by name, got robots={robots!r}")
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
-        if not np.isfinite(control_freq) or control_freq <= 0:
+        if (
+            isinstance(control_freq, bool)
+            or not isinstance(control_freq, (int, float, np.integer, np.floating))
+            or not np.isfinite(control_freq)
+            or control_freq <= 0
+        ):
             raise ValueError(f"control_freq must be a positive number of steps per second, got {control_freq!r}")
+        for name, size in (
+            ("camera_heights", camera_heights),
+            ("camera_widths", camera_widths),
+            ("render_width", render_width),
+            ("render_height", render_height),
+        ):
+            if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+                raise ValueError(f"{name} must be an int >= 1 (pixels), got {size!r}")
+        if isinstance(obs_keys, str):
+            obs_keys = [obs_keys]
         for managed in ("ignore_done", "has_renderer", "has_offscreen_renderer", "robots"):
             if managed in suite_kwargs:
                 raise ValueError(
@@ -248,9 +276,24 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
                     "render_mode and use_camera_obs): leave it out"
                 )
         suite = _import_robosuite()
-        if task not in suite.ALL_ENVIRONMENTS:
-            raise ValueError(f"unknown robosuite task {task!r}: robosuite has {', '.join(suite.ALL_ENVIRONMENTS)}")
+        single_arm = [name for name in suite.ALL_ENVIRONMENTS if not name.startswith("TwoArm")]
+        if task not in single_arm:
+            raise ValueError(
+                f"unknown or unsupported robosuite task {task!r}: these envs wrap the single-arm tasks "
+                f"{', '.join(single_arm)}"
+            )
+        if robots not in suite.ALL_ROBOTS:
+            raise ValueError(f"unknown robosuite robot {robots!r}: robosuite has {', '.join(suite.ALL_ROBOTS)}")
+        accepted = inspect.signature(suite.environments.base.REGISTERED_ENVS[task].__init__).parameters
+        unknown = sorted(set(suite_kwargs) - set(accepted))
+        if unknown and not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in accepted.values()):
+            raise ValueError(
+                f"robosuite's {task} takes no argument {', '.join(unknown)}; it takes "
+                f"{', '.join(name for name in accepted if name != 'self')}"
+            )
         cameras = [camera_names] if isinstance(camera_names, str) else list(camera_names)
+        if len(set(cameras)) != len(cameras):
+            raise ValueError(f"camera_names has repeated cameras: {cameras}")
         self.task = task
         self.robots = robots
         self.horizon = int(horizon)
@@ -282,7 +325,7 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
                     seed=model_seed,
                     **suite_kwargs,
                 )
-        except (AttributeError, KeyError, TypeError) as exc:
+        except AttributeError as exc:
             if controller is None:
                 raise
             # e.g. robosuite 1.5.2's own JOINT_VELOCITY controller (a property without a setter)
@@ -299,7 +342,9 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
                 if camera_depths:
                     obs_keys += [f"{camera}_depth" for camera in cameras]
         self._build_spaces(list(obs_keys))
+        self._disable_unused_cameras()
         self._episode_over = True
+        self._closed = False
 
     def _build_spaces(self, obs_keys: list[str]) -> None:
         """The observation and action spaces from robosuite's observation and action specs.
@@ -308,11 +353,21 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
         :raises ValueError: for an entry robosuite does not produce.
         """
         spec = self.robosuite_env.observation_spec()
+        if not obs_keys:
+            raise ValueError("obs_keys is empty: name at least one observation entry (or leave it None)")
         unknown = [key for key in obs_keys if key not in spec]
-        if unknown or not obs_keys:
-            raise ValueError(f"obs_keys {unknown or obs_keys} are not among this task's observations: {sorted(spec)}")
+        if unknown:
+            hint = (
+                " (camera images need use_camera_obs=True)"
+                if any(key.endswith(("_image", "_depth")) for key in unknown)
+                else ""
+            )
+            raise ValueError(f"obs_keys {unknown} are not among this task's observations{hint}: {sorted(spec)}")
         if len(set(obs_keys)) != len(obs_keys):
             raise ValueError(f"obs_keys has repeated entries: {obs_keys}")
+        segmentations = [key for key in obs_keys if "_segmentation_" in key]
+        if segmentations:
+            raise ValueError(f"segmentation observations are not supported: {segmentations}")
         self._image_keys = [key for key in obs_keys if key.endswith(("_image", "_depth"))]
         self._state_keys = [key for key in obs_keys if key not in self._image_keys]
         image_spaces: dict[str, spaces.Space] = {}
@@ -330,13 +385,22 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
         elif not self._state_keys and len(self._image_keys) == 1:
             self.observation_space = image_spaces[self._image_keys[0]]
         else:
-            if "state" in image_spaces:
-                raise ValueError("an image entry may not be called 'state'")
             self.observation_space = spaces.Dict(
                 {**image_spaces, **({"state": state_space} if self._state_keys else {})}
             )
         low, high = self.robosuite_env.action_spec
         self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+    def _disable_unused_cameras(self) -> None:
+        """Stop robosuite from rendering camera observations that ``obs_keys`` leaves out (~60 ms each)."""
+        env = self.robosuite_env
+        for name in list(getattr(env, "_observables", {})):
+            if name.endswith(("_image", "_depth")) and name not in self._image_keys:
+                env.modify_observable(observable_name=name, attribute="enabled", modifier=False)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("this env is closed: make a new one")
 
     def _reseed(self, seed: int | None) -> None:
         """Reseed robosuite's generator in place: its placement samplers and robots hold this very object.
@@ -375,6 +439,7 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
         :param options: unused.
         :return: the first observation and ``{"is_success": False...}`` (the task's check on the initial state).
         """
+        self._check_open()
         super().reset(seed=seed)
         if seed is not None:
             self._reseed(seed)
@@ -391,9 +456,18 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
         :raises ValueError: for an action of the wrong shape or with NaN/inf.
         :raises RuntimeError: for a step after the episode ended without ``reset``.
         """
+        self._check_open()
         if self._episode_over:
             raise RuntimeError("the episode has ended (or never started): call reset() before step()")
-        action = np.asarray(action, dtype=np.float64)
+        try:
+            raw_action = np.asarray(action)
+        except ValueError as exc:  # ragged nested lists
+            raise ValueError(f"the action must be an array of shape {self.action_space.shape}: {exc}") from exc
+        if raw_action.dtype.kind not in "fiu":
+            raise ValueError(
+                f"the action must be real numbers of shape {self.action_space.shape}, got dtype {raw_action.dtype}"
+            )
+        action = raw_action.astype(np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action of shape {action.shape}, expected {self.action_space.shape}")
         if not np.isfinite(action).all():
@@ -411,15 +485,17 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
 
         :return: the image, or None without a render mode.
         """
+        self._check_open()
         if self.render_mode is None:
             return None
         image = self.robosuite_env.sim.render(
             camera_name=self.render_camera, width=self.render_width, height=self.render_height
         )
-        return self._image(image, depth=False)
+        return np.ascontiguousarray(image[::-1])  # MuJoCo's rows start at the bottom, whatever robosuite's macros
 
     def close(self) -> None:
         """Free robosuite's simulation and renderer."""
         env = getattr(self, "robosuite_env", None)
-        if env is not None:
+        if env is not None and not getattr(self, "_closed", False):
             env.close()
+        self._closed = True
