@@ -94,9 +94,35 @@ def evaluate(model: Any, task: str, seed: int) -> tuple[float, float]:
     return float(np.mean(returns)), float(np.mean(successes))
 
 
+class ZeroAction:
+    """The do-nothing policy (the arm holds still): the floor that learning must beat."""
+
+    def __init__(self, task: str):
+        import gymnasium as gym
+
+        import sb3_policysearch  # noqa: F401  (registers the ids)
+
+        env = gym.make(env_id(task))
+        self.shape = env.action_space.shape
+        env.close()
+
+    def predict(self, obs: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        return np.zeros((1, *self.shape), np.float32), None
+
+    def get_vec_normalize_env(self) -> None:
+        return None
+
+
 def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[str, Any]:
     """Train one cell to ``steps`` env steps (continuing from its checkpoint), evaluating every ``chunk``."""
     from stable_baselines3 import PPO
+
+    if algo == "zero":
+        mean, success = evaluate(ZeroAction(task), task, 10_000 + seed)
+        record = {"algo": algo, "task": task, "seed": seed, "budget": 0, "train_s": 1.0, "eval_steps": 2500}
+        record["evals"] = [{"steps": 0, "return": mean, "success": success, "train_return": mean}]
+        (CELLS / f"zero_{task}_s{seed}.json").write_text(json.dumps(record, indent=1))
+        return record
 
     from sb3_policysearch import ALGORITHMS, hub
 
@@ -153,7 +179,7 @@ def render() -> None:
             if not cell:
                 continue
             sac = PUBLISHED_SAC[task]
-            speed = np.mean([r["evals"][-1]["steps"] / r["train_s"] for r in cell])
+            speed = "" if algo == "zero" else f"{np.mean([r['evals'][-1]['steps'] / r['train_s'] for r in cell]):.0f}"
             if done:
                 rets = [r["evals"][-1]["return"] for r in done]
                 succ = f"{np.mean([r['evals'][-1]['success'] for r in done]):.2f}"
@@ -166,9 +192,7 @@ def render() -> None:
                 if r not in done
             ]
             seeds = f"{len(done)} done" + (f"; unfinished {', '.join(partial)}" if partial else "")
-            lines.append(
-                f"| {task} | {algo} | {seeds} | {result} | {succ} | {sac[0]:.0f} / {sac[1]:.0f} | {speed:.0f} |"
-            )
+            lines.append(f"| {task} | {algo} | {seeds} | {result} | {succ} | {sac[0]:.0f} / {sac[1]:.0f} | {speed} |")
     lines += [
         "",
         "`OMP_NUM_THREADS=1 python benchmarks/manipulation.py --algo A --task T --seed S` per cell (one core each, "
@@ -203,7 +227,7 @@ def render() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", choices=["trpo", "ppo", "cmaes"])
+    parser.add_argument("--algo", choices=["trpo", "ppo", "cmaes", "zero"], help="zero: the do-nothing policy")
     parser.add_argument("--task", choices=list(PUBLISHED_SAC))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=500_000)

@@ -23,8 +23,11 @@ FetchReachDense-v4:
   n_timesteps: !!float 3e4
   policy: GoalErrorPolicy
 # robosuite's benchmark setting (Panda, OSC_POSE, horizon 500, control_freq 20, shaped reward): docs/manipulation.md
+# sigma: each action of the linear policy sums 61 normalised inputs, so its exploration std is ~8 sigma; the
+# default 0.5 saturates the [-1, 1] controller inputs (measured: eval return 7.9 at 180k steps on Lift)
 robosuite/Lift-Panda-v0: &robosuite
   n_envs: 8
   n_timesteps: !!float 5e5
   policy: LinearPolicy
+  sigma: 0.05
 robosuite/Door-Panda-v0: *robosuite
