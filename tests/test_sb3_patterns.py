@@ -314,6 +314,34 @@ def test_rollout_success_rate_on_the_robot_tasks(cls, task):
     assert logger.dumped["rollout/success_rate"] == pytest.approx(np.mean(seen[-finished:][-20:]))
 
 
+FETCH_MANIPULATION = [f"Fetch{t}{r}-v4" for t in ("Push", "Slide", "PickAndPlace") for r in ("", "Dense")]
+
+
+@pytest.mark.parametrize("task", FETCH_MANIPULATION)
+@pytest.mark.parametrize("cls", [ps.CMAES, ps.TRPO], ids=["episodic", "action-based"])
+def test_rollout_success_rate_on_fetch_manipulation(cls, task):
+    """FetchPush, FetchSlide and FetchPickAndPlace (sparse and dense) build from their ids in either engine,
+    and ``rollout/success_rate`` is the mean of their own flags at the episode ends."""
+    seen: list[bool] = []
+
+    def make():
+        ps.envs.ensure_registered(task)
+        env = gym.make(task, max_episode_steps=4)
+        env.unwrapped.distance_threshold = 0.2  # some episodes succeed (Push 55%, PickAndPlace 33%, Slide 8%)
+        return Monitor(EpisodeEndSuccesses(env, seen))
+
+    kwargs = small(cls)
+    if "n_steps" in kwargs:
+        kwargs["n_steps"] = 8
+    model = cls("MultiInputPolicy", DummyVecEnv([make]), stats_window_size=20, **kwargs)
+    logger = InMemoryLogger()
+    model.set_logger(logger)
+    model.learn(total_timesteps=48, log_interval=1)
+    finished = len(model.ep_success_buffer)
+    assert finished >= 4 and seen[-finished:] == list(model.ep_success_buffer)
+    assert logger.dumped["rollout/success_rate"] == pytest.approx(np.mean(seen[-finished:][-20:]))
+
+
 # ------------------------------------------------------------------ test_tensorboard.py
 @pytest.mark.parametrize("cls", CLASSES, ids=NAMES)
 def test_tensorboard_run_is_named_after_the_algorithm(cls, tmp_path):
