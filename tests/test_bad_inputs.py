@@ -458,3 +458,23 @@ class Silent(ParallelEnv):
 def test_parameter_sharing_does_not_broadcast_observations():
     with pytest.raises(ValueError, match=r"shape \(1,\) for agent 'b'.*\(shape \(3,\)\)"):
         ParameterSharingVecEnv(Silent).reset()
+
+
+def test_a_robosuite_id_without_robosuite_names_the_extra():
+    """The ``robosuite/...`` ids are registered on import whether or not robosuite is installed; making one
+    without it says which extra to install."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "sys.modules['robosuite'] = None  # as if it were not installed\n"
+        "import gymnasium as gym, sb3_policysearch\n"
+        "try:\n"
+        "    gym.make('robosuite/Lift-Panda-v0')\n"
+        "except ImportError as exc:\n"
+        "    assert \"pip install 'sb3-policysearch[robotics]'\" in str(exc), exc\n"
+        "else:\n"
+        "    raise AssertionError('no ImportError')\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

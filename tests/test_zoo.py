@@ -171,6 +171,8 @@ def _config_entries():
 
 @pytest.mark.parametrize("algo, env_id", list(_config_entries()))
 def test_every_shipped_config_builds_its_algorithm(algo, env_id):
+    if env_id.startswith("robosuite/"):
+        pytest.importorskip("robosuite")
     params = dict(yaml.safe_load(config_path(algo).read_text())[env_id])
     assert float(params.pop("n_timesteps")) > 0
     n_envs = params.pop("n_envs", 1)
