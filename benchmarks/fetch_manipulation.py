@@ -18,32 +18,15 @@ import pathlib
 import time
 from typing import Any
 
-import numpy as np
-
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 LINES = RESULTS / "fetch_manipulation.jsonl"
 
 
-def evaluate(model: Any, task: str, n: int = 30, norm: Any = None) -> tuple[float, float]:
-    """Mean return and success rate of the deterministic policy (``model=None``: zero actions)."""
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
+def evaluate(model: Any, task: str) -> tuple[float, float]:
+    """Mean return and success rate of the deterministic policy (``model=None``: zero actions), 30 episodes."""
+    from manipulation import ZeroAction, evaluate_episodes  # (benchmarks/ is on sys.path when a script of it runs)
 
-    env = make_vec_env(task, n_envs=1, seed=10_000)
-    if norm is not None:
-        env = VecNormalize(env, training=False, norm_reward=False)
-        env.obs_rms = norm.obs_rms
-    returns, successes, total = [], [], 0.0
-    obs = env.reset()
-    while len(returns) < n:
-        action = np.zeros((1, 4), np.float32) if model is None else model.predict(obs, deterministic=True)[0]
-        obs, reward, done, info = env.step(action)
-        total += float(env.get_original_reward()[0]) if norm is not None else float(reward[0])
-        if done[0]:
-            returns.append(total)
-            successes.append(float(info[0]["is_success"]))
-            total = 0.0
-    return float(np.mean(returns)), float(np.mean(successes))
+    return evaluate_episodes(ZeroAction((4,)) if model is None else model, task, 10_000, 30)
 
 
 def run(task: str, algo: str, steps: int) -> dict[str, Any]:
@@ -57,16 +40,15 @@ def run(task: str, algo: str, steps: int) -> dict[str, Any]:
     start = time.time()
     if algo == "zero":
         return {"task": task, "algo": algo, "eval": evaluate(None, task)}
-    norm = None
     if algo == "cmaes":
         model: Any = ps.CMAES("LinearPolicy", make_vec_env(task, n_envs=8, seed=0), seed=0)
     else:
-        norm = VecNormalize(make_vec_env(task, n_envs=1, seed=0))
-        model = ps.TRPO("MultiInputPolicy", norm, seed=0, n_steps=2048, batch_size=128, gamma=0.98, n_critic_updates=20)
+        env = VecNormalize(make_vec_env(task, n_envs=1, seed=0))
+        model = ps.TRPO("MultiInputPolicy", env, seed=0, n_steps=2048, batch_size=128, gamma=0.98, n_critic_updates=20)
     curve = []
     for _ in range(4):
         model.learn(steps // 4, reset_num_timesteps=False)
-        curve.append((model.num_timesteps, *evaluate(model, task, norm=norm)))
+        curve.append((model.num_timesteps, *evaluate(model, task)))
     return {"task": task, "algo": algo, "curve": curve, "s": time.time() - start}
 
 

@@ -70,19 +70,22 @@ def make_model(algo: str, task: str, seed: int, params: dict[str, Any]) -> tuple
     return cls(policy, env, seed=seed, verbose=0, **params), env
 
 
-def evaluate(model: Any, task: str, seed: int) -> tuple[float, float]:
-    """Mean return and success rate of the deterministic policy over :data:`EVAL_EPISODES` episodes."""
+def evaluate_episodes(model: Any, env_id_: str, seed: int, n_episodes: int) -> tuple[float, float]:
+    """Mean return and success rate of ``model``'s deterministic policy over ``n_episodes`` episodes on a fresh
+    env seeded ``seed`` (through the model's VecNormalize statistics, frozen, when it trains with one; the returns
+    are the env's own). Shared with ``fetch_manipulation.py``.
+    """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    env = make_vec_env(env_id(task), n_envs=1, seed=seed)
+    env = make_vec_env(env_id_, n_envs=1, seed=seed)
     train_norm = model.get_vec_normalize_env()
     if train_norm is not None:
         env = VecNormalize(env, training=False, norm_reward=False)
         env.obs_rms = train_norm.obs_rms
     returns, successes, total = [], [], 0.0
     obs = env.reset()
-    while len(returns) < EVAL_EPISODES:
+    while len(returns) < n_episodes:
         action, _ = model.predict(obs, deterministic=True)
         obs, reward, done, info = env.step(action)
         total += float(env.get_original_reward()[0]) if train_norm is not None else float(reward[0])
@@ -94,17 +97,19 @@ def evaluate(model: Any, task: str, seed: int) -> tuple[float, float]:
     return float(np.mean(returns)), float(np.mean(successes))
 
 
+def evaluate(model: Any, task: str, seed: int) -> tuple[float, float]:
+    """Mean return and success rate of the deterministic policy over :data:`EVAL_EPISODES` episodes."""
+    return evaluate_episodes(model, env_id(task), seed, EVAL_EPISODES)
+
+
 class ZeroAction:
-    """The do-nothing policy (the arm holds still): the floor that learning must beat."""
+    """The do-nothing policy (the arm holds still): the floor that learning must beat.
 
-    def __init__(self, task: str):
-        import gymnasium as gym
+    :param shape: the action shape.
+    """
 
-        import sb3_policysearch  # noqa: F401  (registers the ids)
-
-        env = gym.make(env_id(task))
-        self.shape = env.action_space.shape
-        env.close()
+    def __init__(self, shape: tuple[int, ...]):
+        self.shape = shape
 
     def predict(self, obs: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
         return np.zeros((1, *self.shape), np.float32), None
@@ -117,14 +122,14 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
     """Train one cell to ``steps`` env steps (continuing from its checkpoint), evaluating every ``chunk``."""
     from stable_baselines3 import PPO
 
+    from sb3_policysearch import ALGORITHMS, hub  # (and the robosuite ids)
+
     if algo == "zero":
-        mean, success = evaluate(ZeroAction(task), task, 10_000 + seed)
+        mean, success = evaluate(ZeroAction((7,)), task, 10_000 + seed)  # OSC_POSE and the gripper
         record = {"algo": algo, "task": task, "seed": seed, "budget": 0, "train_s": 1.0, "eval_steps": 2500}
         record["evals"] = [{"steps": 0, "return": mean, "success": success, "train_return": mean}]
         (CELLS / f"zero_{task}_s{seed}.json").write_text(json.dumps(record, indent=1))
         return record
-
-    from sb3_policysearch import ALGORITHMS, hub
 
     CELLS.mkdir(parents=True, exist_ok=True)
     stem = f"{algo}_{task}_s{seed}"
