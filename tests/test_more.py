@@ -125,12 +125,13 @@ def test_more_on_an_exact_quadratic_jumps_to_the_closed_form_optimum():
     assert stats["kl"] == pytest.approx(0.1, rel=1e-3)
 
 
-@pytest.mark.parametrize("f", ["sphere", "ellipsoid"])
-def test_more_is_fast_on_easy_problems(f):
-    """The entropy rule lets MORE go as fast as the KL bound allows where its model predicts well."""
+@pytest.mark.parametrize("f, ridge", [("sphere", 1e-6), ("ellipsoid", 1e-6), ("ellipsoid", None)])
+def test_more_is_fast_on_easy_problems(f, ridge):
+    """The entropy rule lets MORE go as fast as the KL bound allows where its model predicts well (with a fixed
+    ridge penalty or one chosen by cross-validation)."""
     d = 10
     scales = np.ones(d) if f == "sphere" else 10 ** (6 * np.arange(d) / (d - 1))
-    opt = search.make("more", d, mean=np.full(d, 0.5), sigma=0.5, seed=0)
+    opt = search.make("more", d, mean=np.full(d, 0.5), sigma=0.5, seed=0, ridge=ridge)
     evaluations = 0
     while evaluations < 3000:
         x = opt.ask()

@@ -130,6 +130,45 @@ def test_train_enjoy_package_load_from_hub_offline_predict(algo, extra, tmp_path
     enjoy(["--algo", algo, "--env", ENV, "-f", str(tmp_path / "logs2"), "--no-render", "-n", "100"])
 
 
+def test_train_and_enjoy_a_movement_primitive(tmp_path, capsys):
+    """The zoo's train and enjoy run a time-indexed policy: enjoy passes predict's state back (as for recurrent
+    policies), so its episode return is the one evaluate_policy measures; without the state every step would
+    start the movement anew."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_policysearch.enjoy import main as enjoy
+    from sb3_policysearch.train import main as train
+
+    env_id, logs = "ViaPointReaching-v0", tmp_path / "logs"
+    train(
+        [
+            "--algo",
+            "cmaes",
+            "--env",
+            env_id,
+            "-n",
+            "4000",
+            "--seed",
+            "0",
+            "-f",
+            str(logs),
+            "--verbose",
+            "0",
+            "--eval-freq",
+            "-1",
+        ]
+    )
+    model = hub.load_checkpoint(logs / "cmaes" / f"{env_id}_1" / f"{env_id}.zip")
+    assert type(model.policy).__name__ == "DMPPolicy" and model.policy.n_basis == 5
+    (expected,), _ = evaluate_policy(
+        model, make_vec_env(env_id, n_envs=1), n_eval_episodes=1, return_episode_rewards=True
+    )
+    capsys.readouterr()
+    enjoy(["--algo", "cmaes", "--env", env_id, "-f", str(logs), "--no-render", "-n", "100", "--verbose", "1"])
+    printed = [line for line in capsys.readouterr().out.splitlines() if "Episode Reward" in line]
+    assert printed and float(printed[0].split(":")[1]) == pytest.approx(expected, rel=1e-5)
+
+
 @pytest.mark.parametrize("algo", ["cem", "trpo"], ids=["episodic", "action-based"])
 def test_optimize_two_trials(algo, tmp_path):
     from sb3_policysearch.train import main

@@ -47,6 +47,7 @@ __all__ = [
     "check_observations",
     "check_rewards",
     "endless_episode_error",
+    "env_time_limit",
     "resolve_episode_step_cap",
 ]
 
@@ -132,16 +133,31 @@ def resolve_episode_step_cap(env: VecEnv | None, max_episode_steps: int | None) 
         if int(max_episode_steps) < 1:
             raise ValueError(f"max_episode_steps must be >= 1 (or None for the default), got {max_episode_steps}")
         return int(max_episode_steps)
+    limit = env_time_limit(env)
+    return DEFAULT_MAX_EPISODE_STEPS if limit is None else limit
+
+
+def env_time_limit(env: VecEnv | None) -> int | None:
+    """The largest time limit of a VecEnv's slots: their ``TimeLimit`` (``spec.max_episode_steps``, set by
+    ``gym.make``), else the ``time_limit`` attribute of envs that truncate themselves (the package's robosuite
+    and via-point envs).
+
+    :param env: the VecEnv, or None.
+    :return: the limit, or None when some slot has none (or there is no env).
+    """
     if env is None:
-        return DEFAULT_MAX_EPISODE_STEPS
+        return None
     try:
         specs = env.get_attr("spec")
     except AttributeError:  # envs without a spec (PettingZoo copies): no limit known
-        return DEFAULT_MAX_EPISODE_STEPS
+        return None
     limits = [getattr(spec, "max_episode_steps", None) for spec in specs]
+    if any(limit is None for limit in limits) and env.has_attr("time_limit"):
+        own = env.get_attr("time_limit")
+        limits = [mine if limit is None else limit for limit, mine in zip(limits, own, strict=True)]
     known = [int(limit) for limit in limits if isinstance(limit, int) and limit >= 1]
     if not known or len(known) < len(limits):
-        return DEFAULT_MAX_EPISODE_STEPS
+        return None
     return max(known)
 
 

@@ -13,11 +13,18 @@ from sb3_policysearch.envs.robosuite_tasks import (
     register_robosuite_envs,
     robosuite_env_id,
 )
+from sb3_policysearch.envs.via_point import (
+    ContextualViaPointReachingEnv,
+    ViaPointReachingEnv,
+    register_via_point_envs,
+)
 
 __all__ = [
     "ROBOSUITE_ROBOTS",
     "ROBOSUITE_TASKS",
+    "ContextualViaPointReachingEnv",
     "RobosuiteEnv",
+    "ViaPointReachingEnv",
     "ensure_registered",
     "register_envs",
     "robosuite_env_id",
@@ -26,8 +33,10 @@ __all__ = [
 
 def register_envs() -> None:
     """Register the package's own env ids with Gymnasium (``import sb3_policysearch`` does it; no simulator is
-    imported until an env is made): ``robosuite/<Task>-Panda-v0``."""
+    imported until an env is made): ``robosuite/<Task>-Panda-v0``, ``ViaPointReaching-v0`` and
+    ``ContextualViaPointReaching-v0``."""
     register_robosuite_envs()
+    register_via_point_envs()
 
 
 # env id prefixes and the package whose import registers them
@@ -49,7 +58,7 @@ def ensure_registered(env_id: str) -> None:
     """
     if env_id in gym.registry or ":" in env_id:
         return
-    if env_id.startswith("robosuite/"):
+    if env_id.startswith("robosuite/") or "ViaPointReaching" in env_id:
         register_envs()
     for prefix, module in _PROVIDERS.items():
         if env_id.startswith(prefix):

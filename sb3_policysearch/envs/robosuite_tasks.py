@@ -493,6 +493,12 @@ class RobosuiteEnv(gym.Env[Any, np.ndarray]):
         )
         return np.ascontiguousarray(image[::-1])  # MuJoCo's rows start at the bottom, whatever robosuite's macros
 
+    @property
+    def time_limit(self) -> int:
+        """The steps after which the env truncates its episodes (its ``horizon``; read by the episodic engine,
+        as the ids have no ``TimeLimit``)."""
+        return self.horizon
+
     def close(self) -> None:
         """Free robosuite's simulation and renderer."""
         env = getattr(self, "robosuite_env", None)

@@ -209,7 +209,13 @@ class BatchedActor:
             offset += size
         for view in self._views:  # reshape of a column slice must stay a view
             assert np.shares_memory(view, self.flat)
-        self._layers = self._fast_layers()
+        #: a time-indexed policy (its numpy ``step`` on per-slot parameters and one state row per slot), or None
+        self.stateful = params.spec.stateful
+        self._named_views = {name: view for name, view in zip(params.names, self._views, strict=True)}
+        #: the state rows of a time-indexed policy (None until the first step)
+        self.state: np.ndarray | None = None
+        self._starting = np.zeros(self.n_slots, dtype=bool)
+        self._layers = None if self.stateful is not None else self._fast_layers()
         self._features = params.spec.numpy_features or _fast_features(
             params.spec.extractor, self.policy.observation_space
         )
@@ -219,7 +225,7 @@ class BatchedActor:
         if isinstance(self.action_space, spaces.Box):
             self._low = self.action_space.low.astype(np.float32)
             self._high = self.action_space.high.astype(np.float32)
-        self._vmapped = None if self.uses_fast_path else self._build_vmap()
+        self._vmapped = None if self.uses_fast_path or self.stateful is not None else self._build_vmap()
 
     def set_slot(self, slot: int, vector: np.ndarray) -> None:
         """Give slot ``slot`` the parameters ``vector``.
@@ -235,6 +241,42 @@ class BatchedActor:
         :param vectors: ``(n_slots, dim)``.
         """
         self.flat[:] = vectors
+
+    def begin_episode(self, slot: int) -> None:
+        """Slot ``slot`` starts an episode with its next observation (a time-indexed policy makes its state row
+        anew from it; other policies keep no state).
+
+        :param slot: slot index.
+        """
+        self._starting[slot] = True
+
+    def _slot_params(self) -> dict[str, np.ndarray]:
+        return {name: view.astype(np.float64) for name, view in self._named_views.items()}
+
+    def _forward_stateful(self, obs: Obs) -> np.ndarray:
+        params = self._slot_params()
+        self.state = self.stateful.advance(
+            obs, self.state, self._starting if self.state is not None else None, params, self.n_slots
+        )
+        self._starting[:] = False
+        return self.stateful.step(obs, self.state, params)
+
+    def act_with_state(
+        self, obs: Obs, state: np.ndarray | None, episode_start: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`act` for a time-indexed policy with the state passed in and out (SB3's recurrent ``predict``
+        contract), instead of the rows this actor keeps for the episodic engine.
+
+        :param obs: one observation per slot.
+        :param state: the state rows the last call returned, or None (every slot's episode starts).
+        :param episode_start: per slot, whether its episode starts with this observation.
+        :return: the actions and the new state rows.
+        """
+        assert self.stateful is not None, "act_with_state is for time-indexed policies"
+        params = self._slot_params()
+        rows = self.stateful.advance(obs, state, episode_start, params, self.n_slots)
+        actions = self._finish(self.stateful.step(obs, rows, params))
+        return actions, rows
 
     # ------------------------------------------------------------------ fast path
     def _fast_layers(self) -> list[tuple[str, Any]] | None:
@@ -298,6 +340,8 @@ class BatchedActor:
         :param obs: one observation per slot, as the VecEnv returns them.
         :return: ``(n_slots, n_out)``.
         """
+        if self.stateful is not None:
+            return self._forward_stateful(obs)
         return self._forward_fast(obs) if self.uses_fast_path else self._forward_torch(obs)
 
     def act(self, obs: Obs) -> np.ndarray:
@@ -308,7 +352,10 @@ class BatchedActor:
         :raises NonFiniteActionError: when some slot's action is NaN (one ``np.isnan`` over the batch per call), so
             that no NaN reaches the env (``np.clip`` lets NaN through).
         """
-        out = self.outputs(obs)
+        return self._finish(self.outputs(obs))
+
+    def _finish(self, out: np.ndarray) -> np.ndarray:
+        """Raw outputs to actions (clipped Box actions, or the argmax of Discrete logits), NaN checked."""
         if self._discrete:
             self._check_nan(out)
             return out.argmax(axis=1)

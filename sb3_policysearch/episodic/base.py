@@ -44,6 +44,7 @@ from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
 from sb3_policysearch import search
 from sb3_policysearch.common.checkpoint import save_with_state
+from sb3_policysearch.common.episode_buffer import env_time_limit
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.common.vec_env import OBSERVATION_TRANSFORMS
 from sb3_policysearch.envs import ensure_registered
@@ -57,8 +58,11 @@ from sb3_policysearch.episodic.hyperparameters import (
     optimizer_kwargs,
 )
 from sb3_policysearch.multiagent import ParameterSharingVecEnv
+from sb3_policysearch.policies.dmp import DMPPolicy
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
+from sb3_policysearch.policies.promp import ProMPPolicy
+from sb3_policysearch.policies.time_indexed import TimeIndexedPolicy
 
 __all__ = ["EpisodicAlgorithm", "SearchDivergedError"]
 
@@ -199,6 +203,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "LinearPolicy": LinearPolicy,
         "GoalErrorPolicy": GoalErrorPolicy,
+        "DMPPolicy": DMPPolicy,
+        "ProMPPolicy": ProMPPolicy,
         "MlpPolicy": ActorCriticPolicy,
         "CnnPolicy": ActorCriticCnnPolicy,
         "MultiInputPolicy": MultiInputActorCriticPolicy,
@@ -272,6 +278,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.population_size = population_size
         self.n_episodes = int(n_episodes)
         self.common_random_numbers = bool(common_random_numbers)
+        if getattr(self.policy_class, "needs_raw_observations", False):
+            if normalize_obs:
+                raise ValueError(
+                    f"{self.policy_class.__name__} reads positions from the observations in the env's units: it "
+                    "cannot take normalized observations (leave normalize_obs unset or False)"
+                )
+            normalize_obs = False
         self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
         self.search_kwargs, self._explicit_search_keys = merge_search_kwargs(
             type(self), _search_hyperparameters or {}, search_kwargs
@@ -335,6 +348,15 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         _check_observation_space(self.policy_class, self.observation_space)
+        if issubclass(self.policy_class, TimeIndexedPolicy) and self.policy_kwargs.get("horizon") is None:
+            # a time-indexed policy is built for the episode length: the env's time limit unless given
+            horizon = self.max_episode_steps or env_time_limit(self.env)
+            if horizon is None:
+                raise ValueError(
+                    f"{self.policy_class.__name__} needs the episode length: the env has no time limit, so pass "
+                    "policy_kwargs=dict(horizon=...) or max_episode_steps=..."
+                )
+            self.policy_kwargs["horizon"] = int(horizon)
         try:
             self.policy = self.policy_class(
                 self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
@@ -529,10 +551,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """Act with the mean of the search distribution (the actor is deterministic).
 
         :param observation: observation(s).
-        :param state: unused (no recurrent policies).
-        :param episode_start: unused.
+        :param state: a time-indexed policy's state (``DMPPolicy``, ``ProMPPolicy``): what the last call
+            returned, or None to start every episode (SB3's recurrent contract); unused by other policies.
+        :param episode_start: per env, whether its episode starts with this observation (time-indexed policies).
         :param deterministic: ignored: episodic policies act deterministically.
-        :return: the action(s) and ``None``.
+        :return: the action(s) and the state (``None`` for policies without one).
         """
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
             raise ValueError(
@@ -541,12 +564,14 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 "pass the observation alone"
             )
         if self.context is not None:
-            return self._predict_contextual(observation), None
+            return self._predict_contextual(observation, state, episode_start)
         if self.obs_normalizer is not None:
             observation = self.obs_normalizer.normalize(observation)
         return self.policy.predict(observation, state, episode_start, deterministic=True)
 
-    def _predict_contextual(self, observation: Any) -> np.ndarray:
+    def _predict_contextual(
+        self, observation: Any, state: tuple[np.ndarray, ...] | None, episode_start: np.ndarray | None
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         spec = self._context_spec()
         assert spec is not None
         return predict_contextual(
@@ -557,6 +582,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self._predict_actors,
             self.search,
             self.obs_normalizer,
+            state,
+            episode_start,
         )
 
     # ------------------------------------------------------------------ training

@@ -164,7 +164,9 @@ def predict_contextual(
     actors: dict[int, BatchedActor],
     contextual_search: Any,
     normalizer: ObsNormalizer | None,
-) -> np.ndarray:
+    state: tuple[np.ndarray, ...] | None = None,
+    episode_start: np.ndarray | None = None,
+) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
     """Act with the contextual search mean ``M phi(c)`` for the context ``c`` of each observation.
 
     :param spec: the context choices.
@@ -174,7 +176,9 @@ def predict_contextual(
     :param actors: batched actors by batch size (a cache, filled here).
     :param contextual_search: the contextual optimizer (its ``mean_for(contexts)``).
     :param normalizer: the observation normaliser, or None.
-    :return: the action(s), one per observation.
+    :param state: a time-indexed policy's state from the last call (SB3's recurrent contract), or None.
+    :param episode_start: per observation, whether its episode starts with it.
+    :return: the action(s), one per observation, and the state (None for policies without one).
     """
     vectorized = is_vectorized_observation(observation, observation_space)
     if not vectorized:
@@ -185,5 +189,10 @@ def predict_contextual(
         batched = actors[n] = BatchedActor(actor, n)
     batched.set_all(contextual_search.mean_for(spec.contexts_of(observation)))
     policy_obs = observation if normalizer is None else normalizer.normalize(observation)
-    actions = batched.act(policy_obs)
-    return actions if vectorized else actions[0]
+    new_state: tuple[np.ndarray, ...] | None = None
+    if batched.stateful is not None:
+        actions, rows = batched.act_with_state(policy_obs, None if state is None else state[0], episode_start)
+        new_state = (rows,)
+    else:
+        actions = batched.act(policy_obs)
+    return (actions if vectorized else actions[0]), new_state

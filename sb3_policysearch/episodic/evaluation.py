@@ -243,6 +243,7 @@ class PopulationEvaluator:
                 contexts[cand], thetas[cand] = draw.draw(single, int(cand))
                 drawn[cand] = True
             batched.set_slot(slot, thetas[cand])
+            batched.begin_episode(slot)
             slot_job[slot] = job
             ep_start[slot] = n_steps
 

@@ -1,8 +1,19 @@
 """Policies of sb3_policysearch."""
 
 from sb3_policysearch.policies.actor_spec import ActorSpec
+from sb3_policysearch.policies.dmp import DMPPolicy
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
+from sb3_policysearch.policies.promp import ProMPPolicy
+from sb3_policysearch.policies.time_indexed import TimeIndexedPolicy
 
-__all__ = ["ActorSpec", "GoalErrorPolicy", "LinearGaussianPolicy", "LinearPolicy"]
+__all__ = [
+    "ActorSpec",
+    "DMPPolicy",
+    "GoalErrorPolicy",
+    "LinearGaussianPolicy",
+    "LinearPolicy",
+    "ProMPPolicy",
+    "TimeIndexedPolicy",
+]

@@ -29,6 +29,9 @@ class ActorSpec:
     :param chain: the layers after the extractor, in order (for the numpy fast path).
     :param numpy_features: a numpy version of a parameter-free feature map in front of ``chain`` (used by the
         fast path instead of ``extractor``).
+    :param stateful: a time-indexed policy (:class:`~sb3_policysearch.policies.time_indexed.TimeIndexedPolicy`):
+        the batched forward keeps one state row per slot and runs the policy's numpy ``step`` on per-slot
+        parameters, instead of ``forward`` or ``chain``.
     """
 
     modules: list[nn.Module]
@@ -36,3 +39,4 @@ class ActorSpec:
     extractor: nn.Module | None = None
     chain: list[nn.Module] | None = None
     numpy_features: Callable[[Any], np.ndarray] | None = None
+    stateful: Any = None

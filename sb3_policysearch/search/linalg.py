@@ -12,6 +12,7 @@ import scipy.linalg
 __all__ = [
     "bound_std",
     "cholesky",
+    "condition_gaussian",
     "gaussian_entropy",
     "gaussian_kl",
     "log_det_from_chol",
@@ -145,3 +146,25 @@ def bound_std(
     # where a Cholesky of the product would lose the shortest axes of a covariance of condition 1e14
     chol = np.asarray(scipy.linalg.qr((basis * clamped).T, mode="r")[0]).T
     return chol * np.where(np.diag(chol) < 0, -1.0, 1.0)[None, :], std
+
+
+def condition_gaussian(
+    mean: np.ndarray, cov: np.ndarray, observation: np.ndarray, value: np.ndarray, noise_cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``N(mean, cov)`` over ``x`` conditioned on observing ``y = H x + e = value``, ``e ~ N(0, R)``: the Gaussian
+    conditional ``mean + K (value - H mean)``, ``cov - K H cov`` with ``K = cov H' (H cov H' + R)^-1`` (through the
+    Cholesky factor of ``H cov H' + R``).
+
+    :param mean: ``(d,)``.
+    :param cov: ``(d, d)``.
+    :param observation: ``H`` ``(k, d)``.
+    :param value: the observed ``y`` ``(k,)``.
+    :param noise_cov: ``R`` ``(k, k)`` (zeros: an exact observation, when ``H cov H'`` is positive definite).
+    :return: the conditional mean and covariance.
+    """
+    h = np.asarray(observation, dtype=np.float64)
+    cross = np.asarray(cov, dtype=np.float64) @ h.T  # cov H'
+    chol = cholesky(h @ cross + np.asarray(noise_cov, dtype=np.float64))
+    gain_t = scipy.linalg.cho_solve((chol, True), cross.T)  # K' = S^-1 H cov
+    mean_new = np.asarray(mean, dtype=np.float64) + gain_t.T @ (np.asarray(value, dtype=np.float64) - h @ mean)
+    return mean_new, symmetrize(cov - cross @ gain_t)

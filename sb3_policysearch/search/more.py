@@ -170,7 +170,8 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
     :param adapt_entropy: use the ratio-test rule; False keeps ``gamma = entropy_loss`` fixed.
     :param pool_size: samples the model is fitted to (default ``1.5 (1 + d + d(d+1)/2)``, at least
         ``2 population_size``).
-    :param ridge: ridge penalty of the model fit (relative to the pool size).
+    :param ridge: ridge penalty of the model fit (relative to the pool size; None: chosen by leave-one-out
+        cross-validation).
     :param generation_offsets: fit one intercept per generation of the pool (returns comparable only within a
         generation, as under common random numbers, where each generation plays its own episode seeds: a shared
         intercept would make the model explain the seeds' difficulty by the parameters). The out-of-sample
@@ -205,7 +206,7 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         max_entropy_loss: float | None = None,
         adapt_entropy: bool = True,
         pool_size: int | None = None,
-        ridge: float = 1e-6,
+        ridge: float | None = 1e-6,
         generation_offsets: bool = False,
         diagonal: bool | None = None,
         model: str | None = None,
@@ -216,7 +217,7 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         self._init_entropy_schedule(epsilon, entropy_loss, min_entropy_loss, max_entropy_loss, adapt_entropy)
         n_features = model_features(self.dim, self.model)
         self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
-        self.ridge = float(ridge)
+        self.ridge = None if ridge is None else float(ridge)
         self.eta = 1.0
         self.omega = 1.0
         # the last model, to score the next generation out of sample: (model, mean, factor, return scaling)

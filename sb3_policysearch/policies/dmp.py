@@ -1,0 +1,185 @@
+"""Discrete dynamic movement primitives (Ijspeert, Nakanishi, Hoffmann, Pastor & Schaal, Neural Computation 2013)
+as a policy for episodic search.
+
+Per degree of freedom, in the phase time ``s = t / duration`` (so ``tau = 1``), eq. (2.1)-(2.3) of the paper:
+
+    dz/ds = alpha_z (beta_z (g - y) - z) + f(x),     dy/ds = z,     dx/ds = -alpha_x x,
+    f(x) = alpha_z beta_z * x * amp * sum_i psi_i(x) w_i / sum_i psi_i(x),   psi_i(x) = exp(-h_i (x - c_i)^2)
+
+with ``beta_z = alpha_z / 4`` (critically damped), ``g = y_0 + goal`` (the goal relative to where the episode
+starts) and ``amp = 1`` (``forcing_scale="none"``: a weight is a shift of the attractor in position units) or
+``g - y_0`` (``"goal"``: the paper's scaling, the shape stretches with the movement). The forcing term is
+scaled by ``alpha_z beta_z`` so that weights are in the units of the positions and ``sigma`` in the same units.
+
+The transformation system is linear in ``(y - g, z)``: each env step advances it exactly (the matrix exponential
+of the system with the forcing term held at its value at mid-step), so the discrete trajectory has no
+integration drift and, with zero weights, approaches the goal without overshoot for any step size.
+The searched parameters are ``weights`` ``(n_dof, n_basis)`` and, with ``learn_goal``, ``goal`` ``(n_dof,)``;
+both start at zero (the primitive holds still where the episode starts). :meth:`DMPPolicy.fit` sets them from
+a demonstration by locally weighted regression (eq. 2.4).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_policysearch.policies.primitives import MovementPrimitivePolicy, normalized_rbf
+from sb3_policysearch.policies.time_indexed import Params
+
+__all__ = ["DMPPolicy"]
+
+FORCING_SCALES = ("none", "goal")
+
+
+class DMPPolicy(MovementPrimitivePolicy):
+    """A discrete DMP per degree of freedom, played through a tracking law (see
+    :mod:`sb3_policysearch.policies.primitives` for the degrees of freedom, the observation entries and the laws).
+
+    :param observation_space: Box, or Dict of Boxes.
+    :param action_space: Box.
+    :param lr_schedule: unused (SB3's policy signature).
+    :param horizon: the episode length in steps (the episodic algorithms pass the env's time limit).
+    :param n_basis: basis functions per degree of freedom.
+    :param alpha_z: the spring's damping (``beta_z = alpha_z / 4``).
+    :param alpha_x: the canonical system's decay (the phase is ``exp(-alpha_x)`` at the movement's end).
+    :param learn_goal: search the goal offsets too (else they stay as :meth:`fit` or zero set them).
+    :param forcing_scale: ``"none"`` or ``"goal"`` (see the module docstring).
+    :param kwargs: the degrees of freedom and the tracking law (:class:`MovementPrimitivePolicy`).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Any = None,
+        horizon: int | None = None,
+        n_basis: int = 10,
+        alpha_z: float = 25.0,
+        alpha_x: float = 4.0,
+        learn_goal: bool = True,
+        forcing_scale: str = "none",
+        **kwargs: Any,
+    ):
+        super().__init__(observation_space, action_space, lr_schedule, horizon=horizon, n_basis=n_basis, **kwargs)
+        if forcing_scale not in FORCING_SCALES:
+            raise ValueError(f"forcing_scale must be one of {FORCING_SCALES}, got {forcing_scale!r}")
+        if not float(alpha_z) > 0 or not float(alpha_x) > 0:
+            raise ValueError(f"alpha_z and alpha_x must be > 0, got {alpha_z} and {alpha_x}")
+        self.alpha_z, self.alpha_x = float(alpha_z), float(alpha_x)
+        self.beta_z = self.alpha_z / 4.0
+        self.learn_goal, self.forcing_scale = bool(learn_goal), forcing_scale
+        d, b = self.n_dof, self.n_basis
+        self.state_dim = 1 + 3 * d  # t, y_0, y, z
+        self.weights = nn.Parameter(th.zeros(d, b))
+        if self.learn_goal:
+            self.goal = nn.Parameter(th.zeros(d))
+        else:
+            self.register_buffer("goal", th.zeros(d))
+        # basis centres equally spaced in time, widths so that neighbours cross at exp(-1)
+        times = np.linspace(0.0, 1.0, b) if b > 1 else np.array([0.5])
+        self.centers = np.exp(-self.alpha_x * times)
+        gaps = np.abs(np.diff(self.centers))
+        gaps = np.append(gaps, gaps[-1]) if b > 1 else np.array([1.0])
+        self.widths = 4.0 / gaps**2
+        # one env step of the linear system d(y - g, z)/ds = A (y - g, z) + (0, 1) f, exactly (zero-order hold)
+        step = 1.0 / self.duration
+        a = np.array([[0.0, 1.0], [-self.alpha_z * self.beta_z, -self.alpha_z]])
+        augmented = np.zeros((3, 3))
+        augmented[:2, :2], augmented[1, 2] = a, 1.0
+        transition = scipy.linalg.expm(augmented * step)
+        self._phi, self._gamma = transition[:2, :2], transition[:2, 2]
+        self._kwargs.update(
+            alpha_z=self.alpha_z, alpha_x=self.alpha_x, learn_goal=self.learn_goal, forcing_scale=forcing_scale
+        )
+
+    # ------------------------------------------------------------------ the primitive
+    def _goal(self, params: Params) -> np.ndarray:
+        if self.learn_goal:
+            return params["goal"]
+        return self.goal.detach().cpu().double().numpy()[None]
+
+    def forcing(self, phase: np.ndarray, weights: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
+        """The forcing term ``f(x)`` (module docstring).
+
+        :param phase: ``x`` ``(n,)``.
+        :param weights: ``(1 or n, n_dof, n_basis)``.
+        :param amplitude: ``amp`` ``(1 or n, n_dof)``.
+        :return: ``(n, n_dof)``.
+        """
+        psi = normalized_rbf(phase, self.centers, self.widths)
+        mix = np.matmul(weights, psi[:, :, None])[:, :, 0]
+        return self.alpha_z * self.beta_z * phase[:, None] * amplitude * mix
+
+    def _amplitude(self, goal: np.ndarray) -> np.ndarray:
+        return goal if self.forcing_scale == "goal" else np.ones_like(goal)
+
+    def initial_state_from(self, start: np.ndarray, params: Params) -> np.ndarray:
+        n, d = start.shape[0], self.n_dof
+        state = np.zeros((n, self.state_dim))
+        state[:, 1 : 1 + d] = start
+        state[:, 1 + d : 1 + 2 * d] = start
+        return state
+
+    def advance_desired(self, state: np.ndarray, params: Params) -> tuple[np.ndarray, np.ndarray]:
+        d = self.n_dof
+        t = state[:, 0]
+        start, y, z = state[:, 1 : 1 + d], state[:, 1 + d : 1 + 2 * d], state[:, 1 + 2 * d :]
+        offset = self._goal(params)
+        goal = start + offset
+        phase = np.exp(-self.alpha_x * (t + 0.5) / self.duration)  # the forcing term at mid-step
+        f = self.forcing(phase, params["weights"], self._amplitude(offset))
+        e = y - goal
+        (p00, p01), (p10, p11) = self._phi
+        g0, g1 = self._gamma
+        e_next = p00 * e + p01 * z + g0 * f
+        z_next = p10 * e + p11 * z + g1 * f
+        y[:] = e_next + goal
+        z[:] = z_next
+        state[:, 0] = t + 1.0
+        return y.copy(), z_next / (self.duration * self.dt)
+
+    # ------------------------------------------------------------------ imitation
+    def fit(self, demo: np.ndarray) -> DMPPolicy:
+        """Set the weights (and the goal offsets) from a demonstrated trajectory by locally weighted regression
+        (Ijspeert et al. 2013, eq. 2.4): per basis ``w_i = sum_k psi_i(x_k) xi_k f_k / sum_k psi_i(x_k) xi_k^2``
+        with the target ``f_k = y''_k - alpha_z (beta_z (g - y_k) - y'_k)`` (derivatives in phase time by finite
+        differences) and ``xi_k = alpha_z beta_z x_k amp``.
+
+        :param demo: positions ``(L, n_dof)`` (or ``(L,)`` for one degree of freedom), ``L >= 3`` samples equally
+            spaced over the movement's duration (``L = duration + 1`` samples it at the env steps).
+        :return: the policy.
+        :raises ValueError: for a demo of the wrong shape or with non-finite values.
+        """
+        y = np.asarray(demo, dtype=np.float64)
+        if y.ndim == 1:
+            y = y[:, None]
+        if y.ndim != 2 or y.shape[1] != self.n_dof or y.shape[0] < 3:
+            raise ValueError(
+                f"fit() takes a demo of shape (L >= 3, n_dof={self.n_dof}): one column per degree of freedom "
+                f"(the tracked positions, then the open-loop entries), got shape {np.shape(demo)}"
+            )
+        if not np.all(np.isfinite(y)):
+            raise ValueError("fit(): the demo contains NaN or inf")
+        s = np.linspace(0.0, 1.0, y.shape[0])
+        ds = s[1] - s[0]
+        yd = np.gradient(y, ds, axis=0, edge_order=2)
+        ydd = np.gradient(yd, ds, axis=0, edge_order=2)
+        start, goal = y[0], y[-1]
+        target = ydd - self.alpha_z * (self.beta_z * (goal - y) - yd)
+        phase = np.exp(-self.alpha_x * s)
+        psi = np.exp(-self.widths * (phase[:, None] - self.centers) ** 2)  # (L, n_basis), unnormalised
+        amp = self._amplitude(goal - start)
+        xi = self.alpha_z * self.beta_z * phase[:, None] * amp  # (L, n_dof)
+        num = np.einsum("kb,kd,kd->db", psi, xi, target)
+        den = np.einsum("kb,kd->db", psi, xi**2)
+        weights = np.divide(num, den, out=np.zeros_like(num), where=den > 1e-300)
+        with th.no_grad():
+            self.weights.copy_(th.as_tensor(weights, dtype=self.weights.dtype))
+            self.goal.copy_(th.as_tensor(goal - start, dtype=self.goal.dtype))
+        return self

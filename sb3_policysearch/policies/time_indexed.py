@@ -1,0 +1,258 @@
+"""Time-indexed policies: the action depends on the step within the episode.
+
+Movement primitives (:class:`~sb3_policysearch.policies.dmp.DMPPolicy`,
+:class:`~sb3_policysearch.policies.promp.ProMPPolicy`) and the time-varying linear-Gaussian policy of MOTO act on
+``t``, the number of steps since the episode began, and on what they read at the episode's first observation (a
+movement starts where the robot is). One mechanism serves every caller:
+
+- the policy's state is one float64 row per env, ``state[:, 0] = t`` followed by whatever the policy keeps
+  (a DMP's start, position and velocity); :meth:`TimeIndexedPolicy.initial_state` makes the rows of new episodes
+  from their first observations, :meth:`TimeIndexedPolicy.step` computes the outputs and advances the rows;
+- both take the searched parameters as a dict of numpy arrays with a leading axis, one row per env (the episodic
+  engine's batched forward, where each slot plays its own candidate) or a single row broadcast to every env
+  (:meth:`TimeIndexedPolicy.numpy_params`, the policy's own parameters);
+- :meth:`TimeIndexedPolicy.predict` follows SB3's recurrent contract ``predict(obs, state, episode_start)
+  -> (actions, state)``, so ``evaluate_policy``, ``EvalCallback`` and the zoo's ``enjoy`` (which pass the state
+  back and flag the episodes that start) work unchanged. A call without ``state`` starts every env's episode.
+
+The same code computes the engine's batched actions and ``predict``'s, so the two agree step by step.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs
+
+from sb3_policysearch.policies.actor_spec import ActorSpec
+
+__all__ = ["ObservationEntries", "TimeIndexedPolicy"]
+
+Obs = np.ndarray | dict[str, np.ndarray]
+Params = dict[str, np.ndarray]
+
+
+class ObservationEntries:
+    """Entries of a (batched) observation: ``indices`` of the flattened ``key`` entry of a Dict observation, or
+    of the flattened observation itself (``key=None``).
+
+    :param observation_space: the observation space (Box, or Dict of Boxes).
+    :param indices: the entries, in order.
+    :param key: the Dict key (required for a Dict space, None for a Box).
+    :param what: what the entries are, for error messages (e.g. ``"position_indices"``).
+    :raises ValueError: for a key that is not in the space, indices out of range, or a space that is neither.
+    """
+
+    def __init__(self, observation_space: spaces.Space, indices: list[int], key: str | None, what: str):
+        if isinstance(observation_space, spaces.Dict):
+            if key is None or key not in observation_space.spaces:
+                raise ValueError(
+                    f"{what} needs the key of a Dict observation entry ({sorted(observation_space.spaces)}), got "
+                    f"{key!r}: pass position_key=..."
+                )
+            space = observation_space.spaces[key]
+        else:
+            if key is not None:
+                raise ValueError(
+                    f"position_key={key!r} names a Dict entry, but the observation space is {observation_space}"
+                )
+            space = observation_space
+        if not isinstance(space, spaces.Box):
+            raise ValueError(f"{what} must index a Box observation, got {space}")
+        size = int(np.prod(space.shape or (1,)))
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size == 0 or idx.min() < 0 or idx.max() >= size:
+            where = "" if key is None else f" entry {key!r}"
+            raise ValueError(f"{what}={list(indices)} must be indices in [0, {size}) of the observation{where}")
+        self.key = key
+        self.indices = idx
+        self.size = int(idx.size)
+
+    def read(self, obs: Obs) -> np.ndarray:
+        """The entries of a batch of observations.
+
+        :param obs: observations with a leading batch axis.
+        :return: ``(n, len(indices))`` float64.
+        """
+        value = obs[self.key] if isinstance(obs, dict) and self.key is not None else obs
+        value = np.asarray(value, dtype=np.float64)
+        return value.reshape(value.shape[0], -1)[:, self.indices]
+
+
+class TimeIndexedPolicy(BasePolicy):
+    """Base class of deterministic policies that act on the step within the episode (see the module docstring).
+
+    A subclass sets :attr:`state_dim` and implements :meth:`initial_state` and :meth:`step` in numpy, batched over
+    rows, for parameters given as :data:`Params` (name -> array with a leading axis of 1 or ``n``).
+
+    :param observation_space: the observation space.
+    :param action_space: the action space (Box).
+    :param horizon: the episode length the policy is built for, in env steps (the episodic algorithms pass the
+        env's time limit when it is not given).
+    """
+
+    #: the episodic engine hands it raw observations (its laws read positions in the env's units)
+    needs_raw_observations: ClassVar[bool] = True
+    #: length of a state row (``state[:, 0]`` is the step ``t``)
+    state_dim: int = 1
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, horizon: int):
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"{type(self).__name__} needs a Box action space, got {action_space}")
+        if horizon is None or int(horizon) < 1:
+            raise ValueError(
+                f"{type(self).__name__} needs horizon >= 1 (the episode length in steps), got {horizon}: pass "
+                "policy_kwargs=dict(horizon=...) or give the env a time limit (gym.make(..., max_episode_steps=N))"
+            )
+        super().__init__(observation_space, action_space, squash_output=False)
+        self.horizon = int(horizon)
+        self.action_dim = int(np.prod(action_space.shape or (1,)))
+        self._low = action_space.low.reshape(-1).astype(np.float64)
+        self._high = action_space.high.reshape(-1).astype(np.float64)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(horizon=self.horizon)
+        return data
+
+    # ------------------------------------------------------------------ what subclasses implement
+    def initial_state(self, obs: Obs, params: Params) -> np.ndarray:
+        """The state rows of episodes that start with observations ``obs``.
+
+        :param obs: first observations, a batch of ``n``.
+        :param params: the parameters (leading axis 1 or ``n``).
+        :return: ``(n, state_dim)`` with ``t = 0`` in column 0.
+        """
+        raise NotImplementedError
+
+    def step(self, obs: Obs, state: np.ndarray, params: Params) -> np.ndarray:
+        """The outputs for observations ``obs`` at the states' steps; advances ``state`` in place (``t += 1``).
+
+        :param obs: observations, a batch of ``n``.
+        :param state: ``(n, state_dim)``, changed in place.
+        :param params: the parameters (leading axis 1 or ``n``).
+        :return: outputs ``(n, action_dim)`` before clipping to the action bounds.
+        """
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ shared
+    def numpy_params(self) -> Params:
+        """The policy's own searched parameters, each with a leading axis of 1.
+
+        :return: name -> array ``(1, *shape)`` (float64).
+        """
+        return {name: p.detach().cpu().double().numpy()[None] for name, p in self.named_parameters()}
+
+    def clip_actions(self, outputs: np.ndarray) -> np.ndarray:
+        """Outputs clipped to the action bounds, shaped as actions.
+
+        :param outputs: ``(n, action_dim)``.
+        :return: ``(n, *action_shape)``.
+        """
+        return np.clip(outputs, self._low, self._high).reshape((-1, *(self.action_space.shape or ())))
+
+    def episodic_actor(self) -> ActorSpec:
+        """The actor for episodic search: every parameter of the policy, run by :meth:`step`.
+
+        :return: the spec (``stateful`` set: the engine's batched forward keeps one state row per slot).
+        """
+        return ActorSpec(modules=[self], forward=_no_torch_forward, stateful=self)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Actions and the next state, as SB3's recurrent policies give them.
+
+        :param observation: one observation or a batch.
+        :param state: the state this method returned last (one row per env), or None to start every episode.
+        :param episode_start: per env, whether its episode starts with this observation (its row is made anew).
+        :param deterministic: ignored: the policy is deterministic.
+        :return: the actions and ``(state,)``.
+        :raises ValueError: for a state whose shape does not fit the observations.
+        """
+        vectorized = self._is_batch(observation)
+        obs: Any
+        if vectorized:
+            obs = (
+                {k: np.asarray(v) for k, v in observation.items()}
+                if isinstance(observation, dict)
+                else np.asarray(observation)
+            )
+        elif isinstance(observation, dict):
+            obs = {k: np.asarray(v)[None] for k, v in observation.items()}
+        else:
+            obs = np.asarray(observation)[None]
+        n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+        params = self.numpy_params()
+        rows = self.advance(obs, None if state is None else state[0], episode_start, params, n)
+        outputs = self.step(obs, rows, params)
+        actions = self.clip_actions(outputs)
+        return (actions if vectorized else actions[0]), (rows,)
+
+    def advance(
+        self, obs: Obs, state: np.ndarray | None, episode_start: np.ndarray | None, params: Params, n: int
+    ) -> np.ndarray:
+        """A copy of the state rows with the rows of starting episodes made anew.
+
+        :param obs: the observations (a batch of ``n``).
+        :param state: the previous state ``(n, state_dim)``, or None (every episode starts).
+        :param episode_start: per row, whether its episode starts (None: none, unless ``state`` is None).
+        :param params: the parameters.
+        :param n: the batch size.
+        :return: the state rows to step from.
+        """
+        if state is None:
+            return self.initial_state(obs, params)
+        rows = np.array(state, dtype=np.float64, copy=True)
+        if rows.shape != (n, self.state_dim):
+            raise ValueError(
+                f"{type(self).__name__}.predict got a state of shape {rows.shape} for {n} observations; it takes "
+                f"the state its last call returned, shape ({n}, {self.state_dim}), or state=None to start episodes"
+            )
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if starts.shape != (n,):
+                raise ValueError(f"episode_start has shape {starts.shape}, expected ({n},)")
+            if starts.any():
+                sub_obs = {k: v[starts] for k, v in obs.items()} if isinstance(obs, dict) else obs[starts]
+                sub_params = {k: (v if v.shape[0] == 1 else v[starts]) for k, v in params.items()}
+                rows[starts] = self.initial_state(sub_obs, sub_params)
+        return rows
+
+    def _is_batch(self, observation: Any) -> bool:
+        space = self.observation_space
+        if isinstance(observation, dict):
+            assert isinstance(space, spaces.Dict)
+            key = next(iter(space.spaces))
+            return np.asarray(observation[key]).ndim > len(space.spaces[key].shape or ())
+        return np.asarray(observation).ndim > len(space.shape or ())
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        """Not available: the action depends on the step within the episode.
+
+        :param obs: unused.
+        :param deterministic: unused.
+        :raises TypeError: always.
+        """
+        raise TypeError(self._stateless_call_error())
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        raise TypeError(self._stateless_call_error())
+
+    def _stateless_call_error(self) -> str:
+        return (
+            f"{type(self).__name__} acts on the step within the episode: call predict(obs, state, episode_start) "
+            "(as for recurrent policies) rather than the policy's forward"
+        )
+
+
+def _no_torch_forward(policy: Any, obs: Any) -> th.Tensor:
+    raise TypeError("a time-indexed policy runs through its numpy step(), not a torch forward")
