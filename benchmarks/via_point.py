@@ -39,12 +39,18 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
 
 
 def zoo_entry(algo: str) -> dict[str, Any]:
-    """The shipped hyperparameters of ``algo`` on the via-point task (pycma takes CMA-ES's)."""
+    """The shipped hyperparameters of ``algo`` on the via-point task (pycma takes CMA-ES's), with
+    ``policy_kwargs`` parsed from rl-zoo's ``"dict(...)"`` string (literals only)."""
     import yaml
+
+    from sb3_policysearch.hub import _literal_dict
 
     name = "cmaes" if algo == "pycma" else algo.lower()
     path = Path(__file__).parent.parent / "zoo_configs" / f"{name}.yml"
-    return dict(yaml.safe_load(path.read_text())[ENV_ID])
+    entry = dict(yaml.safe_load(path.read_text())[ENV_ID])
+    if isinstance(entry.get("policy_kwargs"), str):
+        entry["policy_kwargs"] = _literal_dict(entry["policy_kwargs"], f"{path.name}: {ENV_ID}: policy_kwargs")
+    return entry
 
 
 def play(policy: Any, env: Any) -> dict[str, float]:
@@ -208,7 +214,7 @@ def paths_figure(results: list[dict[str, Any]], labels: list[str]) -> None:
             )
         ax.plot(*env.via_point, "s", color="C0", label="via-point")
         ax.plot(*env.goal, "*", color="C2", ms=12, label="goal")
-        ax.set(title=label, xlabel="x (m)", aspect="equal", xlim=(-0.4, 1.1), ylim=(-0.3, 1.1))
+        ax.set(title=label, xlabel="x (m)", aspect="equal")
     np.atleast_1d(axes)[0].set_ylabel("y (m)")
     np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=7)
     fig.tight_layout()

@@ -277,11 +277,16 @@ class _NullCallback:
         return True
 
 
-@pytest.mark.parametrize("algo", [CMAES, MORE])
-def test_dmp_search_learns_the_via_point_task(algo):
-    """600 episodes take CMA-ES and MORE over a 5-basis DMP from the arm at rest (the hand 0.71 m from the
-    via-point and 1.22 m from the goal) to within 20 cm of both (the docs' benchmark runs them to 1 cm)."""
-    model = algo("DMPPolicy", "ViaPointReaching-v0", n_envs=4, seed=0, sigma=0.3, policy_kwargs=dict(n_basis=5))
+@pytest.mark.parametrize(
+    "algo, kwargs", [(CMAES, {}), (MORE, dict(model="diagonal", ridge=None, entropy_loss=0.3))], ids=["CMAES", "MORE"]
+)
+def test_dmp_search_learns_the_via_point_task(algo, kwargs):
+    """600 episodes (the zoo entries' settings) take CMA-ES and MORE over a 3-basis DMP from the arm at rest (the
+    hand 0.71 m from the via-point and 1.22 m from the goal) to within 15 cm of both (the docs' benchmark runs
+    them to 1 cm)."""
+    model = algo(
+        "DMPPolicy", "ViaPointReaching-v0", n_envs=4, seed=0, sigma=0.5, policy_kwargs=dict(n_basis=3), **kwargs
+    )
     model.learn(60_000)
     env = ViaPointReachingEnv()
     obs, _ = env.reset()
@@ -291,7 +296,7 @@ def test_dmp_search_learns_the_via_point_task(algo):
         start[:] = False
         obs, _, _, truncated, info = env.step(action)
     assert truncated
-    assert info["via_point_distance"] < 0.2 and info["goal_distance"] < 0.2, info
+    assert info["via_point_distance"] < 0.15 and info["goal_distance"] < 0.15, info
 
 
 # ---------------------------------------------------------------------- the via-point task
@@ -348,3 +353,78 @@ def test_contextual_via_point_draws_the_goal_from_the_seed():
     assert not np.array_equal(goals[0], goals[2])
     assert np.all(goals[2] >= [-0.2, 0.6]) and np.all(goals[2] <= [0.2, 0.8])
     np.testing.assert_allclose(env.unwrapped.goal, goals[2], atol=1e-6)
+
+
+# ---------------------------------------------------------------------- hostile and bad inputs
+def test_a_fitted_policy_is_where_the_search_starts(tmp_path):
+    demo = np.linspace(0.0, 1.0, 101)[:, None] * np.linspace(0.2, 1.0, 5)[None]  # every joint to a new angle
+    model = CMAES("DMPPolicy", "ViaPointReaching-v0", n_envs=2, seed=0, policy_kwargs=dict(n_basis=3))
+    fitted = model.policy.fit(demo)
+    vector = model.get_actor_vector()
+    assert np.abs(vector).max() > 0.5
+    with pytest.warns(UserWarning, match="continues from the policy's parameters"):
+        model.learn(200)  # one generation, from the fit (not from zeros)
+    assert np.linalg.norm(model.search.mean - vector) < 0.5 * np.linalg.norm(vector)
+    seeded = CMAES(DMPPolicy, "ViaPointReaching-v0", n_envs=2, seed=0, init_policy=fitted)
+    np.testing.assert_array_equal(seeded.search.mean, seeded.get_actor_vector())
+    assert seeded.policy.n_basis == 3 and seeded.policy.horizon == 100
+
+
+def test_predict_refuses_observations_that_do_not_fit_and_nan_actions():
+    policy = DMPPolicy(OBS, ACT, horizon=10, tracking="delta")
+    with pytest.raises(ValueError, match="does not fit the observation space"):
+        policy.predict(np.zeros(7, dtype=np.float32))
+    obs = np.zeros((1, 6), dtype=np.float32)
+    _, state = policy.predict(obs)
+    with pytest.raises(ValueError, match="NaN actions"):
+        policy.predict(np.full((1, 6), np.nan, dtype=np.float32), state=state)
+    bad = (np.array(state[0]),)
+    bad[0][0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN, inf or negative"):
+        policy.predict(obs, state=bad)
+
+
+def test_promp_condition_checks_its_inputs():
+    policy = ProMPPolicy(OBS, ACT, horizon=20, n_basis=4)
+    dim = policy.n_dof * policy.n_basis
+    mean, cov = np.zeros(dim), np.eye(dim)
+    with pytest.raises(ValueError, match="step"):
+        policy.condition(mean, cov, 0, np.zeros(3))  # a relative ProMP is at its start at step 0
+    with pytest.raises(ValueError, match="step"):
+        policy.condition(mean, cov, 21, np.zeros(3))
+    with pytest.raises(ValueError, match="via-point of shape"):
+        policy.condition(mean, cov, 5, np.zeros(2))
+    per_dof = policy.condition(mean, cov, 5, np.ones(3), np.array([0.1, 0.2, 0.3]))
+    matrix = policy.condition(mean, cov, 5, np.ones(3), np.diag([0.1, 0.2, 0.3]))
+    np.testing.assert_array_equal(per_dof[0], matrix[0])
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("n_basis", 10**9, "n_basis must be an integer in"),
+        ("horizon", 10**30, "horizon"),
+        ("alpha_z", 1e308, "alpha_z"),
+        ("position_indices", [0.7, 1.2], "integer indices"),
+        ("learn_goal", "False", "learn_goal"),
+    ],
+)
+def test_crafted_primitive_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match):
+    import json
+    import resource
+    import zipfile
+
+    from sb3_policysearch.common.safe_state import STATE_ENTRY
+    from sb3_policysearch.hub import load_checkpoint
+    from tests.helpers import rewrite
+
+    model = CMAES("DMPPolicy", "ViaPointReaching-v0", n_envs=2, seed=0, policy_kwargs=dict(n_basis=3))
+    model.save(tmp_path / "model.zip")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    document["attributes"]["policy_kwargs"][field] = value
+    rewrite(tmp_path / "model.zip", tmp_path / "crafted.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ValueError, match=match):
+        load_checkpoint(tmp_path / "crafted.zip")
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB: no array of n_basis

@@ -31,10 +31,10 @@ robosuite/Lift-Panda-v0: &robosuite
   policy: LinearPolicy
   sigma: 0.05
 robosuite/Door-Panda-v0: *robosuite
-# the lecture's via-point task with a 5-basis DMP per joint (30 parameters; docs/movement_primitives.md)
+# the lecture's via-point task with a 3-basis DMP per joint (20 parameters; docs/movement_primitives.md)
 ViaPointReaching-v0:
   n_envs: 4
   n_timesteps: !!float 3e5
   policy: DMPPolicy
-  policy_kwargs: "dict(n_basis=5)"
-  sigma: 0.3
+  policy_kwargs: "dict(n_basis=3)"
+  sigma: 0.5

@@ -22,3 +22,16 @@ FetchReachDense-v4:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: GoalErrorPolicy
+# the lecture's via-point task with a 3-basis DMP per joint (20 parameters; docs/movement_primitives.md): the full
+# quadratic model (231 coefficients; 496 with 5 basis functions) over-fits its pool (out-of-sample R^2 < 0, the
+# mean wanders 10-30 cm away); the diagonal model with a cross-validated ridge predicts, and a larger entropy
+# step converges within the budget
+ViaPointReaching-v0:
+  n_envs: 4
+  n_timesteps: !!float 3e5
+  policy: DMPPolicy
+  policy_kwargs: "dict(n_basis=3)"
+  sigma: 0.5
+  model: diagonal
+  ridge: null
+  entropy_loss: 0.3

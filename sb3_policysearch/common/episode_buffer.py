@@ -152,9 +152,12 @@ def env_time_limit(env: VecEnv | None) -> int | None:
     except AttributeError:  # envs without a spec (PettingZoo copies): no limit known
         return None
     limits = [getattr(spec, "max_episode_steps", None) for spec in specs]
-    if any(limit is None for limit in limits) and env.has_attr("time_limit"):
+    if env.has_attr("time_limit"):  # the shorter of the two ends the episodes
         own = env.get_attr("time_limit")
-        limits = [mine if limit is None else limit for limit, mine in zip(limits, own, strict=True)]
+        limits = [
+            mine if limit is None else limit if mine is None else min(limit, mine)
+            for limit, mine in zip(limits, own, strict=True)
+        ]
     known = [int(limit) for limit in limits if isinstance(limit, int) and limit >= 1]
     if not known or len(known) < len(limits):
         return None

@@ -41,6 +41,13 @@ def register_via_point_envs() -> None:
             gym.register(id=env_id, entry_point=f"sb3_policysearch.envs.via_point:{entry}")
 
 
+def _point(value: Any, what: str) -> np.ndarray:
+    point = np.asarray(value, dtype=np.float64)
+    if point.shape != (2,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"{what} must be a finite point (x, y) in metres, got {value!r}")
+    return point
+
+
 class ViaPointReachingEnv(gym.Env[np.ndarray, np.ndarray]):
     """The via-point task (module docstring).
 
@@ -79,13 +86,28 @@ class ViaPointReachingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.n_links, self.horizon, self.dt = int(n_links), int(horizon), float(dt)
         self.link_length = 1.0 / self.n_links if link_length is None else float(link_length)
-        self.via_point = np.asarray(via_point, dtype=np.float64)
+        self.via_point = _point(via_point, "via_point")
         self.via_point_step = self.horizon // 2 if via_point_step is None else int(via_point_step)
         if not 1 <= self.via_point_step <= self.horizon:
             raise ValueError(f"via_point_step must be in [1, horizon={self.horizon}], got {self.via_point_step}")
-        self.goal = np.asarray(goal, dtype=np.float64)
+        self.goal = _point(goal, "goal")
         self.distance_weight, self.action_cost = float(distance_weight), float(action_cost)
         self.success_distance = float(success_distance)
+        checks = {
+            "link_length": self.link_length > 0,
+            "distance_weight": self.distance_weight >= 0,
+            "action_cost": self.action_cost >= 0,
+            "success_distance": self.success_distance > 0,
+            "dt": self.dt >= 1e-6,
+        }
+        values = [self.link_length, self.distance_weight, self.action_cost, self.success_distance, self.dt]
+        bad = [name for name, ok in checks.items() if not ok] + (
+            [] if np.all(np.isfinite(values)) else ["(not finite)"]
+        )
+        if bad:
+            raise ValueError(
+                f"{', '.join(bad)}: link_length, success_distance > 0, the weights >= 0, dt >= 1e-6 s, all finite"
+            )
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
         n = self.n_links
@@ -129,6 +151,12 @@ class ViaPointReachingEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.concatenate([self.q, self.dq]).astype(np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Start an episode with the arm stretched along the x axis, at rest.
+
+        :param seed: reseeds the env's generator (the contextual task's goals).
+        :param options: unused.
+        :return: the first observation and an empty info.
+        """
         super().reset(seed=seed)
         self.q = np.zeros(self.n_links)
         self.dq = np.zeros(self.n_links)
@@ -138,6 +166,14 @@ class ViaPointReachingEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._obs(), {}
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Move the joints to ``action`` (clipped to [-pi, pi]).
+
+        :param action: the joint angles of the next step ``(n_links,)``.
+        :return: observation, reward, ``terminated`` (always False), ``truncated`` (at the horizon) and info (the
+            distances and ``is_success`` at the last step).
+        :raises ValueError: for an action of the wrong shape or with NaN/inf.
+        :raises RuntimeError: after the episode's end.
+        """
         if self.t >= self.horizon:
             raise RuntimeError("the episode has ended (truncated at the horizon): call reset()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -212,10 +248,12 @@ class ContextualViaPointReachingEnv(ViaPointReachingEnv):
     def __init__(
         self, goal_low: tuple[float, float] = (-0.2, 0.6), goal_high: tuple[float, float] = (0.2, 0.8), **kwargs: Any
     ):
+        if "goal" in kwargs:
+            raise ValueError("the contextual task draws its goal from goal_low-goal_high: pass those, not goal")
         super().__init__(**kwargs)
-        self.goal_low = np.asarray(goal_low, dtype=np.float64)
-        self.goal_high = np.asarray(goal_high, dtype=np.float64)
-        if self.goal_low.shape != (2,) or self.goal_high.shape != (2,) or np.any(self.goal_low > self.goal_high):
+        self.goal_low = _point(goal_low, "goal_low")
+        self.goal_high = _point(goal_high, "goal_high")
+        if np.any(self.goal_low > self.goal_high):
             raise ValueError(f"goal_low {goal_low} and goal_high {goal_high} must be 2-D corners with low <= high")
         base = self.observation_space
         assert isinstance(base, spaces.Box)
@@ -230,6 +268,12 @@ class ContextualViaPointReachingEnv(ViaPointReachingEnv):
         return {"observation": super()._obs(), "desired_goal": self.goal.astype(np.float32)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Draw the episode's goal, then start as :meth:`ViaPointReachingEnv.reset`.
+
+        :param seed: reseeds the env's generator.
+        :param options: unused.
+        :return: the first observation and an empty info.
+        """
         gym.Env.reset(self, seed=seed)
         self.goal = self.np_random.uniform(self.goal_low, self.goal_high)
         return super().reset(options=options)

@@ -315,6 +315,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         #: the search optimizer (a ContextualSearchOptimizer with context=...)
         self.search: search.AskTellOptimizer[Any]
         self._predict_actors: dict[int, BatchedActor] = {}
+        self._written_actor: np.ndarray | None = None
         self.actor: ActorParameters
         self.batched: BatchedActor | None = None
         if self.env is not None:
@@ -371,6 +372,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self.policy.load_state_dict(self._init_policy_state)
             self._init_policy_state = None
         self.actor = ActorParameters(self.policy)
+        #: the actor vector the engine last wrote into the policy (a different one at learn(): the user changed it)
+        self._written_actor = self.actor.get_vector()
         seeds = np.random.SeedSequence(self.seed).spawn(2)
         if self._initial_search_mean is None:  # (a loaded model keeps the one it was trained from)
             self._initial_search_mean = self.actor.get_vector()
@@ -508,6 +511,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             "_predict_actors",
             "_stop_warned",
             "_stop_requested",
+            "_written_actor",
         ]
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -540,6 +544,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """
         self.actor.set_vector(vector)
         self.search.set_mean(vector)
+        self._written_actor = self.actor.get_vector()
 
     def predict(
         self,
@@ -626,6 +631,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if self.batched is None or self.batched.n_slots != self.env.num_envs:
             self._make_batched()
         self._stop_requested = False
+        self._adopt_changed_policy()
         while self.num_timesteps < total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             for key, value in apply_schedules(
@@ -640,6 +646,27 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 break
         cb.on_training_end()
         return self
+
+    def _adopt_changed_policy(self) -> None:
+        """Centre the search on the policy's parameters when they were changed since the engine last wrote them
+        (``model.policy.fit(demo)``, ``load_state_dict``), with a warning: training goes on from what the policy
+        holds rather than overwriting it. A change of the search's own mean stands. (Contextual searches keep their
+        mean ``M``.)"""
+        if self.context is not None or not isinstance(self.search, search.SearchOptimizer):
+            return
+        current = self.actor.get_vector()
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = self.search.mean.astype(np.float32).astype(np.float64)
+        written = self._written_actor
+        if np.array_equal(current, mean) or (written is not None and np.array_equal(current, written)):
+            return  # the policy holds the mean, or what the engine wrote (a change of the search itself stands)
+        warnings.warn(
+            f"the policy's parameters differ from the search mean (changed since the last generation, e.g. by "
+            f"{type(self.policy).__name__}.fit or load_state_dict): the search continues from the policy's parameters "
+            "(model.set_actor_vector does this explicitly)",
+            stacklevel=3,
+        )
+        self.search.set_mean(current)
 
     def _train_generation(self, callback: BaseCallback) -> bool:
         """One explore -> evaluate -> update step. Returns False when a callback stopped training.
@@ -695,6 +722,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 self.obs_normalizer.discard()
             raise
         self.actor.set_vector(mean)
+        self._written_actor = self.actor.get_vector()
         if self.obs_normalizer is not None:
             self.obs_normalizer.commit()
         self.n_generations += 1

@@ -30,7 +30,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_policysearch.policies.primitives import MovementPrimitivePolicy, normalized_rbf
-from sb3_policysearch.policies.time_indexed import Params
+from sb3_policysearch.policies.time_indexed import Params, check_number
 
 __all__ = ["DMPPolicy"]
 
@@ -69,8 +69,10 @@ class DMPPolicy(MovementPrimitivePolicy):
         super().__init__(observation_space, action_space, lr_schedule, horizon=horizon, n_basis=n_basis, **kwargs)
         if forcing_scale not in FORCING_SCALES:
             raise ValueError(f"forcing_scale must be one of {FORCING_SCALES}, got {forcing_scale!r}")
-        if not float(alpha_z) > 0 or not float(alpha_x) > 0:
-            raise ValueError(f"alpha_z and alpha_x must be > 0, got {alpha_z} and {alpha_x}")
+        check_number(alpha_z, "alpha_z", 0.0, 1e3, open_low=True)
+        check_number(alpha_x, "alpha_x", 0.0, 50.0, open_low=True)
+        if not isinstance(learn_goal, bool):
+            raise ValueError(f"learn_goal must be True or False, got {learn_goal!r}")
         self.alpha_z, self.alpha_x = float(alpha_z), float(alpha_x)
         self.beta_z = self.alpha_z / 4.0
         self.learn_goal, self.forcing_scale = bool(learn_goal), forcing_scale
@@ -151,6 +153,10 @@ class DMPPolicy(MovementPrimitivePolicy):
         with the target ``f_k = y''_k - alpha_z (beta_z (g - y_k) - y'_k)`` (derivatives in phase time by finite
         differences) and ``xi_k = alpha_z beta_z x_k amp``.
 
+        On a model's policy (``model.policy.fit(demo)``) the next ``learn`` starts the search there (with a
+        warning; ``model.set_actor_vector(model.get_actor_vector())`` does it at once); a fitted policy can also
+        seed a new model: ``CMAES(DMPPolicy, env, init_policy=policy)``.
+
         :param demo: positions ``(L, n_dof)`` (or ``(L,)`` for one degree of freedom), ``L >= 3`` samples equally
             spaced over the movement's duration (``L = duration + 1`` samples it at the env steps).
         :return: the policy.
@@ -179,6 +185,10 @@ class DMPPolicy(MovementPrimitivePolicy):
         num = np.einsum("kb,kd,kd->db", psi, xi, target)
         den = np.einsum("kb,kd->db", psi, xi**2)
         weights = np.divide(num, den, out=np.zeros_like(num), where=den > 1e-300)
+        if not (
+            np.all(np.isfinite(weights)) and np.all(np.abs(weights) < 1e30) and np.all(np.abs(goal - start) < 1e30)
+        ):
+            raise ValueError("fit(): the demo's values or derivatives overflow the primitive (scale the demo down)")
         with th.no_grad():
             self.weights.copy_(th.as_tensor(weights, dtype=self.weights.dtype))
             self.goal.copy_(th.as_tensor(goal - start, dtype=self.goal.dtype))

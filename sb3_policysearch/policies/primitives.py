@@ -26,12 +26,22 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_policysearch.policies.time_indexed import Obs, ObservationEntries, Params, TimeIndexedPolicy
+from sb3_policysearch.policies.time_indexed import (
+    MAX_HORIZON,
+    Obs,
+    ObservationEntries,
+    Params,
+    TimeIndexedPolicy,
+    check_int,
+    check_number,
+)
 
-__all__ = ["TRACKING_LAWS", "MovementPrimitivePolicy", "normalized_rbf"]
+__all__ = ["MAX_BASIS", "TRACKING_LAWS", "MovementPrimitivePolicy", "normalized_rbf"]
 
 #: the tracking laws (see the module docstring)
 TRACKING_LAWS = ("position", "delta", "pd")
+#: the most basis functions per degree of freedom (a bound checked before anything is allocated)
+MAX_BASIS = 10_000
 
 
 def normalized_rbf(phase: np.ndarray, centers: np.ndarray, widths: np.ndarray) -> np.ndarray:
@@ -49,14 +59,22 @@ def normalized_rbf(phase: np.ndarray, centers: np.ndarray, widths: np.ndarray) -
 
 
 def _index_list(value: Any, what: str) -> list[int] | None:
+    """A list of distinct integer indices (None stays None; one integer is a list of one).
+
+    :raises ValueError: for non-integer entries (bools, floats, strings are refused, not coerced) or repeats.
+    """
     if value is None:
         return None
-    if isinstance(value, (int, np.integer)):
-        return [int(value)]
-    out = [int(v) for v in value]
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        value = [value]
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"{what} must be a list of integer indices, got {str(value)[:80]!r}")
+    out = list(value)
+    if not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and abs(int(v)) < 2**62 for v in out):
+        raise ValueError(f"{what} must be a list of integer indices, got {str(out)[:80]}")
     if len(set(out)) != len(out):
-        raise ValueError(f"{what}={out} repeats an index")
-    return out
+        raise ValueError(f"{what}={str(out)[:80]} repeats an index")
+    return [int(v) for v in out]
 
 
 class MovementPrimitivePolicy(TimeIndexedPolicy):
@@ -106,14 +124,16 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
         open_loop_start: float | list[float] = 0.0,
     ):
         super().__init__(observation_space, action_space, horizon)  # type: ignore[arg-type]
-        if int(n_basis) < 1:
-            raise ValueError(f"n_basis must be >= 1, got {n_basis}")
+        if not isinstance(n_basis, (int, np.integer)) or not 1 <= int(n_basis) <= MAX_BASIS:
+            raise ValueError(f"n_basis must be an integer in [1, {MAX_BASIS}], got {n_basis!r}")
         if tracking not in TRACKING_LAWS:
             raise ValueError(f"tracking must be one of {TRACKING_LAWS}, got {tracking!r}")
-        if duration is not None and int(duration) < 1:
-            raise ValueError(f"duration must be >= 1 step (or None for the horizon), got {duration}")
-        if not float(action_scale) > 0 or not float(dt) > 0:
-            raise ValueError(f"action_scale and dt must be > 0, got {action_scale} and {dt}")
+        if duration is not None:
+            duration = check_int(duration, "duration (steps; None: the horizon)", 1, MAX_HORIZON)
+        check_number(gain, "gain")
+        check_number(kd, "kd")
+        check_number(action_scale, "action_scale", 0.0, open_low=True)
+        check_number(dt, "dt", 0.0, open_low=True)
         self.n_basis = int(n_basis)
         self.duration = self.horizon if duration is None else int(duration)
         self.tracking = tracking
@@ -125,6 +145,10 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
         n_tracked = self.action_dim - len(open_loop)
         indices = _index_list(position_indices, "position_indices")
         if indices is None:
+            if n_tracked < 1:
+                raise ValueError(
+                    f"every action entry is open-loop ({open_loop}): a primitive needs at least one tracked position"
+                )
             indices = list(range(n_tracked))
         self.positions = ObservationEntries(observation_space, indices, position_key, "position_indices")
         act = _index_list(action_indices, "action_indices")
@@ -144,15 +168,20 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
             )
         self.velocities = None
         if velocity_indices is not None:
-            self.velocities = ObservationEntries(
-                observation_space, list(velocity_indices), position_key, "velocity_indices"
-            )
+            velocity_list = _index_list(velocity_indices, "velocity_indices")
+            assert velocity_list is not None
+            self.velocities = ObservationEntries(observation_space, velocity_list, position_key, "velocity_indices")
             if self.velocities.size != self.positions.size:
                 raise ValueError("velocity_indices must list one velocity per tracked position")
         self.tracked_actions = np.asarray(act, dtype=np.int64)
         self.open_loop_actions = np.asarray(open_loop, dtype=np.int64)
-        start = np.broadcast_to(np.asarray(open_loop_start, dtype=np.float64).reshape(-1), (len(open_loop),))
-        self.open_loop_start = np.array(start)
+        start = np.asarray(open_loop_start, dtype=np.float64).reshape(-1)
+        if start.size not in (1, len(open_loop)) or not np.all(np.isfinite(start)):
+            raise ValueError(
+                f"open_loop_start must be one finite value or one per open-loop action ({len(open_loop)}), got "
+                f"{open_loop_start!r}"
+            )
+        self.open_loop_start = np.array(np.broadcast_to(start, (len(open_loop),)))
         self.n_tracked = self.positions.size
         self.n_dof = self.n_tracked + len(open_loop)
         self._kwargs = dict(

@@ -22,7 +22,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_policysearch.policies.primitives import MovementPrimitivePolicy
-from sb3_policysearch.policies.time_indexed import Params
+from sb3_policysearch.policies.time_indexed import Params, check_int, check_number
 from sb3_policysearch.search.linalg import condition_gaussian
 
 __all__ = ["ProMPPolicy"]
@@ -54,8 +54,9 @@ class ProMPPolicy(MovementPrimitivePolicy):
         **kwargs: Any,
     ):
         super().__init__(observation_space, action_space, lr_schedule, horizon=horizon, n_basis=n_basis, **kwargs)
-        if not float(bandwidth) > 0:
-            raise ValueError(f"bandwidth must be > 0, got {bandwidth}")
+        check_number(bandwidth, "bandwidth (in basis spacings)", 1e-2, 1e2)
+        if not isinstance(relative, bool):
+            raise ValueError(f"relative must be True or False, got {relative!r}")
         self.bandwidth, self.relative = float(bandwidth), bool(relative)
         b = self.n_basis
         self.state_dim = 1 + self.n_dof  # t, y_0
@@ -94,17 +95,42 @@ class ProMPPolicy(MovementPrimitivePolicy):
         et al. 2013, eq. 5): ``mu + K (y* - H mu)``, ``Sigma - K H Sigma``, ``K = Sigma H' (Sigma_y* + H Sigma H')^-1``.
 
         :param mean: the weight distribution's mean ``(n_dof * n_basis,)`` (a search's ``mean``).
-        :param cov: its covariance (a search's ``cov()``).
+        :param cov: its covariance (a search's ``cov``).
         :param step: the via-point's env step.
         :param value: ``y*`` ``(n_dof,)`` (relative: the displacement from the start).
-        :param value_cov: the via-point's covariance ``Sigma_y*`` (a matrix, or a variance for every entry).
+        :param value_cov: the via-point's covariance ``Sigma_y*``: a matrix, one variance per degree of freedom, or
+            one variance for all (0: an exact via-point).
         :return: the conditional mean and covariance.
+        :raises ValueError: for a step outside the movement (step 0 of a relative ProMP is its start), shapes that
+            do not fit, or non-finite inputs.
         """
-        h = self.features(int(step))
+        d, dim = self.n_dof, self.n_dof * self.n_basis
+        first = 1 if self.relative else 0  # a relative trajectory is at its start at step 0, whatever the weights
+        step = check_int(
+            step, f"step (the via-point's step, in [{first}, duration={self.duration}])", first, self.duration
+        )
+        mean = np.asarray(mean, dtype=np.float64)
+        cov = np.asarray(cov, dtype=np.float64)
+        y = np.asarray(value, dtype=np.float64)
         noise = np.asarray(value_cov, dtype=np.float64)
-        if noise.ndim == 0:
-            noise = float(noise) * np.eye(self.n_dof)
-        return condition_gaussian(mean, cov, h, np.asarray(value, dtype=np.float64).reshape(-1), noise)
+        if mean.shape != (dim,) or cov.shape != (dim, dim):
+            raise ValueError(
+                f"condition() takes the weight distribution's mean ({dim},) and covariance ({dim}, {dim}), got "
+                f"{mean.shape} and {cov.shape}"
+            )
+        if y.shape != (d,):
+            raise ValueError(
+                f"condition() takes a via-point of shape ({d},) (one value per degree of freedom), got {y.shape}"
+            )
+        if noise.ndim == 0 or noise.shape == (d,):
+            noise = np.diag(np.broadcast_to(noise, (d,)))
+        if noise.shape != (d, d):
+            raise ValueError(
+                f"value_cov must be a variance, {d} variances or a ({d}, {d}) covariance, got {noise.shape}"
+            )
+        if not all(np.all(np.isfinite(a)) for a in (mean, cov, y, noise)):
+            raise ValueError("condition(): the mean, covariance, via-point or its covariance holds NaN or inf")
+        return condition_gaussian(mean, cov, self.features(step), y, noise)
 
     # ------------------------------------------------------------------ the primitive
     def initial_state_from(self, start: np.ndarray, params: Params) -> np.ndarray:

@@ -27,13 +27,51 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs
+from stable_baselines3.common.utils import is_vectorized_observation
 
 from sb3_policysearch.policies.actor_spec import ActorSpec
 
-__all__ = ["ObservationEntries", "TimeIndexedPolicy"]
+__all__ = ["MAX_HORIZON", "ObservationEntries", "TimeIndexedPolicy", "check_int", "check_number"]
+
+#: the longest episode a time-indexed policy is built for (a bound on values read from checkpoints)
+MAX_HORIZON = 10**9
 
 Obs = np.ndarray | dict[str, np.ndarray]
 Params = dict[str, np.ndarray]
+
+
+def check_int(value: Any, what: str, low: int, high: int) -> int:
+    """An integer argument in ``[low, high]`` (bools, floats and strings refused rather than coerced).
+
+    :param value: the value.
+    :param what: its name, for the error.
+    :param low: the smallest value.
+    :param high: the largest value.
+    :return: it as an int.
+    :raises ValueError: otherwise.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= int(value) <= high:
+        raise ValueError(f"{what} must be an integer in [{low}, {high}], got {str(value)[:80]!r}")
+    return int(value)
+
+
+def check_number(value: Any, what: str, low: float = -np.inf, high: float = np.inf, open_low: bool = False) -> float:
+    """A finite real argument in ``[low, high]`` (``(low, high]`` with ``open_low``); bools and strings refused.
+
+    :param value: the value.
+    :param what: its name, for the error.
+    :param low: the smallest value.
+    :param high: the largest value.
+    :param open_low: exclude ``low`` itself.
+    :return: it as a float.
+    :raises ValueError: otherwise.
+    """
+    number = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+    inside = number and bool(np.isfinite(value)) and (low < value if open_low else low <= value) and value <= high
+    if not inside:
+        bounds = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+        raise ValueError(f"{what} must be a finite number in {bounds}, got {str(value)[:80]!r}")
+    return float(value)
 
 
 class ObservationEntries:
@@ -67,7 +105,9 @@ class ObservationEntries:
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size == 0 or idx.min() < 0 or idx.max() >= size:
             where = "" if key is None else f" entry {key!r}"
-            raise ValueError(f"{what}={list(indices)} must be indices in [0, {size}) of the observation{where}")
+            raise ValueError(
+                f"{what}={str(list(indices))[:80]} must be indices in [0, {size}) of the observation{where}"
+            )
         self.key = key
         self.indices = idx
         self.size = int(idx.size)
@@ -103,19 +143,21 @@ class TimeIndexedPolicy(BasePolicy):
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, horizon: int):
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"{type(self).__name__} needs a Box action space, got {action_space}")
-        if horizon is None or int(horizon) < 1:
+        if horizon is None:
             raise ValueError(
-                f"{type(self).__name__} needs horizon >= 1 (the episode length in steps), got {horizon}: pass "
+                f"{type(self).__name__} needs horizon (the episode length in steps): pass "
                 "policy_kwargs=dict(horizon=...) or give the env a time limit (gym.make(..., max_episode_steps=N))"
             )
+        horizon = check_int(horizon, "horizon (the episode length in steps)", 1, MAX_HORIZON)
         super().__init__(observation_space, action_space, squash_output=False)
-        self.horizon = int(horizon)
+        self.horizon = horizon
         self.action_dim = int(np.prod(action_space.shape or (1,)))
         self._low = action_space.low.reshape(-1).astype(np.float64)
         self._high = action_space.high.reshape(-1).astype(np.float64)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
+        data.pop("normalize_images", None)  # (no image inputs: not an argument)
         data.update(horizon=self.horizon)
         return data
 
@@ -176,9 +218,16 @@ class TimeIndexedPolicy(BasePolicy):
         :param episode_start: per env, whether its episode starts with this observation (its row is made anew).
         :param deterministic: ignored: the policy is deterministic.
         :return: the actions and ``(state,)``.
-        :raises ValueError: for a state whose shape does not fit the observations.
+        :raises ValueError: for observations that do not fit the observation space, a state whose shape does not
+            fit them, or NaN actions (from NaN observations or a NaN state).
         """
-        vectorized = self._is_batch(observation)
+        try:
+            vectorized = is_vectorized_observation(observation, self.observation_space)  # type: ignore[arg-type]
+        except (ValueError, KeyError, AssertionError, IndexError) as exc:
+            raise ValueError(
+                f"{type(self).__name__}.predict: the observation does not fit the observation space "
+                f"{self.observation_space}: {exc}"
+            ) from exc
         obs: Any
         if vectorized:
             obs = (
@@ -191,9 +240,21 @@ class TimeIndexedPolicy(BasePolicy):
         else:
             obs = np.asarray(observation)[None]
         n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+        if n == 0:
+            raise ValueError(f"{type(self).__name__}.predict got an empty batch of observations")
+        if state is not None and (not isinstance(state, tuple) or len(state) != 1):
+            raise ValueError(
+                f"{type(self).__name__}.predict takes the state its last call returned (a tuple of one array), or "
+                f"state=None to start episodes; got {type(state).__name__}"
+            )
         params = self.numpy_params()
         rows = self.advance(obs, None if state is None else state[0], episode_start, params, n)
         outputs = self.step(obs, rows, params)
+        if np.isnan(outputs).any():
+            raise ValueError(
+                f"{type(self).__name__}.predict computed NaN actions: the observations, the state or the parameters "
+                "hold NaN or overflow"
+            )
         actions = self.clip_actions(outputs)
         return (actions if vectorized else actions[0]), (rows,)
 
@@ -212,6 +273,8 @@ class TimeIndexedPolicy(BasePolicy):
         if state is None:
             return self.initial_state(obs, params)
         rows = np.array(state, dtype=np.float64, copy=True)
+        if rows.shape == (n, self.state_dim) and not (np.all(np.isfinite(rows)) and np.all(rows[:, 0] >= 0)):
+            raise ValueError(f"{type(self).__name__}.predict got a state with NaN, inf or negative steps")
         if rows.shape != (n, self.state_dim):
             raise ValueError(
                 f"{type(self).__name__}.predict got a state of shape {rows.shape} for {n} observations; it takes "
@@ -226,14 +289,6 @@ class TimeIndexedPolicy(BasePolicy):
                 sub_params = {k: (v if v.shape[0] == 1 else v[starts]) for k, v in params.items()}
                 rows[starts] = self.initial_state(sub_obs, sub_params)
         return rows
-
-    def _is_batch(self, observation: Any) -> bool:
-        space = self.observation_space
-        if isinstance(observation, dict):
-            assert isinstance(space, spaces.Dict)
-            key = next(iter(space.spaces))
-            return np.asarray(observation[key]).ndim > len(space.spaces[key].shape or ())
-        return np.asarray(observation).ndim > len(space.shape or ())
 
     def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         """Not available: the action depends on the step within the episode.

@@ -217,6 +217,8 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         self._init_entropy_schedule(epsilon, entropy_loss, min_entropy_loss, max_entropy_loss, adapt_entropy)
         n_features = model_features(self.dim, self.model)
         self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
+        if ridge is not None and not (np.isfinite(ridge) and ridge >= 0):
+            raise ValueError(f"ridge must be a finite number >= 0, or None (cross-validated), got {ridge}")
         self.ridge = None if ridge is None else float(ridge)
         self.eta = 1.0
         self.omega = 1.0
