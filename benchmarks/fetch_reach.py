@@ -1,10 +1,14 @@
-"""Goal-conditioned search on FetchReachDense-v4 with the shipped ``GoalErrorPolicy`` (a = K (g - x) + b).
+"""Goal-conditioned search on FetchReachDense-v4 with the shipped ``GoalErrorPolicy`` (a = K (g - x) + b), and
+with a Cartesian DMP (``DMPPolicy``: 3 basis functions and a goal per axis, 12 parameters) whose goal the
+contextual search adapts to the target.
 
 For each configuration and seed: the success rate of the *mean* policy (``predict``: for contextual search,
 ``M phi(c)`` at each evaluation goal) on 30 evaluation episodes, every 6k env steps up to 30k. The
 configurations are library defaults (no tuning for Fetch: with ``GoalErrorPolicy``, which reads the goal
-itself, the contextual search mean is context-free and a generation shares one goal); the last forces the
-classic linear mean ``M [1, c]`` with one candidate per goal. Writes
+itself, the contextual search mean is context-free and a generation shares one goal); one forces the classic
+linear mean ``M [1, c]`` with one candidate per goal. The DMP rows (``sigma=0.05`` m) compare contextual REPS
+and MORE, whose mean ``M [1, c]`` moves the DMP's goal with the target, with REPS searching one DMP for all
+targets. ``--only LABEL ...`` reruns some rows and keeps the others. Writes
 ``results/fetch_reach.md``, ``results/fetch_reach.png`` and ``results/fetch_reach.json``.
 
 Run by hand (about 10 minutes on 2 cores)::
@@ -29,6 +33,12 @@ import numpy as np
 RESULTS = Path(__file__).parent / "results"
 ENV_ID = "FetchReachDense-v4"
 BUDGET, EVAL_EVERY, REPORT_EVERY, N_EVAL = 30_000, 3_000, 6_000, 30
+#: a Cartesian DMP on the gripper position (observation[0:3]) in Fetch's 0.05 m action units, gripper action 0
+DMP = {
+    "policy": "DMPPolicy",
+    "sigma": 0.05,
+    "policy_kwargs": {"position_indices": [0, 1, 2], "tracking": "delta", "action_scale": 0.05, "n_basis": 3},
+}
 CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "CEM (plain, CRN)": ("CEM", {}),
     "REPS (plain, CRN)": ("REPS", {}),
@@ -39,6 +49,9 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
         "REPS",
         {"context": "desired_goal", "context_features": "linear"},
     ),
+    "DMP: contextual REPS, M [1, c]": ("REPS", {**DMP, "context": "desired_goal"}),
+    "DMP: contextual MORE, M [1, c]": ("MORE", {**DMP, "context": "desired_goal"}),
+    "DMP: REPS without context": ("REPS", DMP),
 }
 
 
@@ -53,14 +66,17 @@ def run(job: tuple[str, int]) -> dict[str, Any]:
     algo, kwargs = CONFIGS[label]
     ensure_registered(ENV_ID)
     env = make_vec_env(ENV_ID, n_envs=8, seed=seed)
-    model = getattr(sb3_policysearch, algo)("GoalErrorPolicy", env, seed=seed, **kwargs)
+    kwargs = dict(kwargs)
+    model = getattr(sb3_policysearch, algo)(kwargs.pop("policy", "GoalErrorPolicy"), env, seed=seed, **kwargs)
     evaluation = make_vec_env(ENV_ID, n_envs=10, seed=1000 + seed)
 
     def success() -> float:
         obs, done_flags = evaluation.reset(), []
-        while len(done_flags) < N_EVAL:
-            action, _ = model.predict(obs, deterministic=True)
+        state, starts = None, np.ones(evaluation.num_envs, dtype=bool)
+        while len(done_flags) < N_EVAL:  # (the state: a DMP acts on the step within the episode)
+            action, state = model.predict(obs, state=state, episode_start=starts, deterministic=True)
             obs, _, dones, infos = evaluation.step(action)
+            starts = dones
             done_flags += [float(i["is_success"]) for i, d in zip(infos, dones, strict=True) if d]
         return float(np.mean(done_flags[:N_EVAL]))
 
@@ -89,15 +105,20 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--only", nargs="*", default=None, help="run these labels, keep the others' results")
     args = parser.parse_args()
-    jobs = [(label, seed) for label in CONFIGS for seed in range(args.seeds)]
+    labels = args.only or list(CONFIGS)
+    jobs = [(label, seed) for label in labels for seed in range(args.seeds)]
     with get_context("spawn").Pool(args.workers) as pool:
         runs = pool.map(run, jobs, chunksize=1)
+    if args.only:
+        kept = [r for r in json.loads((RESULTS / "fetch_reach.json").read_text()) if r["label"] not in labels]
+        runs = sorted(kept + runs, key=lambda r: (list(CONFIGS).index(r["label"]), r["seed"]))
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "fetch_reach.json").write_text(json.dumps(runs, indent=1))
     checkpoints = list(range(REPORT_EVERY, BUDGET + 1, REPORT_EVERY))
     lines = [
-        f"# {ENV_ID}, GoalErrorPolicy: success of the mean policy ({N_EVAL} episodes)",
+        f"# {ENV_ID}: success of the mean policy ({N_EVAL} episodes), GoalErrorPolicy unless a DMP is named",
         "",
         f"`OMP_NUM_THREADS=1 python benchmarks/fetch_reach.py`: median [min, max] over {args.seeds} seeds of the "
         "success at the last evaluation at or before each step count (evaluations every ~3k steps, at generation "

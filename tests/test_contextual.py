@@ -81,6 +81,41 @@ def test_contextual_beats_plain_on_a_contextual_quadratic(name):
     assert plain_return < -0.1  # the best single theta loses the context-dependent part
 
 
+def test_quadratic_context_features_are_the_monomials_up_to_degree_two():
+    c = np.array([[2.0, 3.0], [-1.0, 0.5]])
+    np.testing.assert_array_equal(
+        search.quadratic_context_features(c),
+        [[1, 2, 3, 4, 6, 9], [1, -1, 0.5, 1, -0.5, 0.25]],
+    )
+
+
+@pytest.mark.parametrize("name", CONTEXTUAL)
+def test_quadratic_features_find_an_optimum_quadratic_in_the_context(name):
+    """theta*(c) = A [c_i c_j] + W c + b: the mean M phi(c) with quadratic features finds it; with the default
+    linear ones the best affine map keeps an error."""
+    d, k = 2, 2
+    rng = np.random.default_rng(1)
+    curvature, gain, bias = rng.standard_normal((d, 3)), rng.standard_normal((d, k)), rng.standard_normal(d)
+
+    def optimum(c):
+        return search.quadratic_context_features(c)[:, 1 + k :] @ curvature.T + c @ gain.T + bias
+
+    def f(th, c):
+        return -np.sum((th - optimum(c)) ** 2, axis=1)
+
+    returns = {}
+    for features in (search.quadratic_context_features, search.default_context_features):
+        opt = search.make(name, d, context_dim=k, seed=0, features=features)
+        for _ in range(400):
+            c = rng.uniform(-1, 1, (opt.population_size, k))
+            th = opt.ask(contexts=c)
+            opt.tell(th, f(th, c), c)
+        test_c = rng.uniform(-1, 1, (2000, k))
+        returns[features.__name__] = np.mean(f(opt.mean_for(test_c), test_c))
+    assert returns["quadratic_context_features"] > -1e-4
+    assert returns["default_context_features"] < -0.05
+
+
 @pytest.mark.parametrize("name", CONTEXTUAL)
 def test_contextual_state_round_trip_and_errors(name):
     rng, f = contextual_quadratic(1, 2, 1)

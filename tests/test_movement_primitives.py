@@ -428,3 +428,31 @@ def test_crafted_primitive_checkpoints_are_refused_before_memory_is_spent(tmp_pa
     with pytest.raises(ValueError, match=match):
         load_checkpoint(tmp_path / "crafted.zip")
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB: no array of n_basis
+
+
+def test_contextual_predict_moves_the_primitive_with_the_context():
+    """predict with a contextual search acts with M phi(c) for the context of each observation, through the
+    state contract: a DMP whose goal offsets are M [1, c] ends at those joint angles, per context, alike for a
+    single env and a batch."""
+    from sb3_policysearch import REPS
+
+    env = make_vec_env("ContextualViaPointReaching-v0", n_envs=2, seed=0)
+    model = REPS("DMPPolicy", env, context="desired_goal", seed=0, policy_kwargs=dict(n_basis=2))
+    assert model.actor.names == ["weights", "goal"] and model.actor.sizes == [5 * 2, 5]
+    goal_rows = np.arange(10, 15)
+    gain = np.zeros((model.actor.dim, 3))
+    gain[goal_rows] = np.random.default_rng(0).uniform(-0.5, 0.5, (5, 3))  # goal offsets = G [1, c]
+    model.search.dist.gain = gain
+    finals = []
+    for n in (1, 2):
+        vec = make_vec_env("ContextualViaPointReaching-v0", n_envs=n, seed=3)
+        obs, state, starts = vec.reset(), None, np.ones(n, dtype=bool)
+        contexts = obs["desired_goal"].astype(np.float64)
+        for _ in range(99):  # the last step's observation is the next episode's first (auto-reset)
+            actions, state = model.predict(obs, state=state, episode_start=starts)
+            obs, _, starts, _ = vec.step(actions)
+        actions, state = model.predict(obs, state=state, episode_start=starts)
+        expected = np.concatenate([np.ones((n, 1)), contexts], axis=1) @ gain[goal_rows].T
+        np.testing.assert_allclose(actions, expected, atol=1e-3)  # q_100 = y0 (= 0) + goal offset
+        finals.append(actions[0])
+    np.testing.assert_array_equal(finals[0], finals[1])  # the first env of either batch: the same context

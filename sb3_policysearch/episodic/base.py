@@ -168,7 +168,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         own context (default: the whole generation with a context-free mean, so that contexts vary across
         generations and the reused samples keep their own context values; else 1, a fresh context per candidate
         as in Kupcsik et al.).
-    :param context_features: the search mean's features: ``"linear"`` (``M [1, c]``), ``"constant"`` (one mean
+    :param context_features: the search mean's features: ``"linear"`` (``M [1, c]``), ``"quadratic"``
+        (``M [1, c, c_i c_j]``, for parameters nonlinear in the context), ``"constant"`` (one mean
         for every context; the context still enters the dual through its value baseline), or ``"auto"``
         (default): constant when the policy takes the context as an input itself (a policy class with
         ``context_inputs`` naming the key, e.g. ``GoalErrorPolicy`` and ``desired_goal``), else linear.
@@ -292,7 +293,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         check_schedules(type(self).__name__, self.schedulable, self.search_kwargs)
         self.context = context
         if context_features not in CONTEXT_FEATURES:
-            raise ValueError(f"context_features must be 'auto', 'linear' or 'constant', got {context_features!r}")
+            raise ValueError(
+                f"context_features must be one of {', '.join(map(repr, CONTEXT_FEATURES))}, got {context_features!r}"
+            )
         self.context_features = context_features
         if candidates_per_context is not None and candidates_per_context < 1:
             raise ValueError(f"candidates_per_context must be >= 1, got {candidates_per_context}")

@@ -24,7 +24,7 @@ from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
 __all__ = ["CONTEXT_FEATURES", "ContextSpec", "batch_of_one", "predict_contextual"]
 
 #: the accepted values of ``context_features``
-CONTEXT_FEATURES = ("auto", "linear", "constant")
+CONTEXT_FEATURES = ("auto", "linear", "quadratic", "constant")
 
 
 def batch_of_one(observation: Any) -> Any:
@@ -124,11 +124,15 @@ class ContextSpec:
         return int(self.contexts_of(batch_of_one(space.sample())).shape[1])
 
     def n_features(self) -> int:
-        """The length of the mean's features ``phi(c)``: 1 with a context-free mean, else ``1 + k``.
+        """The length of the mean's features ``phi(c)``: 1 with a context-free mean, ``1 + k`` for linear ones,
+        ``1 + k + k (k + 1) / 2`` for quadratic ones.
 
         :return: the feature count.
         """
-        return 1 if self.context_free_mean() else 1 + self.context_dim()
+        if self.context_free_mean():
+            return 1
+        k = self.context_dim()
+        return 1 + k + (k * (k + 1) // 2 if self.features == "quadratic" else 0)
 
     def optimizer_kwargs(self) -> dict[str, Any]:
         """What the contextual optimizer takes from the context choices: its context dimension, and constant
@@ -139,6 +143,8 @@ class ContextSpec:
         out: dict[str, Any] = {"context_dim": self.context_dim()}
         if self.context_free_mean():
             out["features"] = search.constant_context_features
+        elif self.features == "quadratic":
+            out["features"] = search.quadratic_context_features
         return out
 
     def default_population(self, default: Callable[[int, int], int], dim: int, n_slots: int) -> tuple[int, int]:

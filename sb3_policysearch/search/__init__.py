@@ -28,6 +28,7 @@ from sb3_policysearch.search.gaussian import (
     Gaussian,
     constant_context_features,
     default_context_features,
+    quadratic_context_features,
 )
 from sb3_policysearch.search.more import MOREOptimizer
 from sb3_policysearch.search.nes import SNESOptimizer, XNESOptimizer
@@ -61,6 +62,7 @@ __all__ = [
     "default_context_features",
     "default_population_size",
     "make",
+    "quadratic_context_features",
     "register",
 ]
 

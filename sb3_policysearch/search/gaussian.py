@@ -337,6 +337,18 @@ def default_context_features(contexts: np.ndarray) -> np.ndarray:
     return np.concatenate([np.ones((contexts.shape[0], 1)), contexts], axis=1)
 
 
+def quadratic_context_features(contexts: np.ndarray) -> np.ndarray:
+    """``phi(c) = [1, c, c_i c_j (i <= j)]``: a mean quadratic in the context (for parameters that depend on the
+    context nonlinearly, e.g. a joint-space goal as a function of a task-space target).
+
+    :param contexts: contexts ``(n, k)``.
+    :return: features ``(n, 1 + k + k (k + 1) / 2)``.
+    """
+    contexts = np.atleast_2d(np.asarray(contexts, dtype=np.float64))
+    rows, cols = np.triu_indices(contexts.shape[1])
+    return np.concatenate([default_context_features(contexts), contexts[:, rows] * contexts[:, cols]], axis=1)
+
+
 class ContextualGaussian:
     """``pi(theta | c) = N(theta | M phi(c), L L^T)``: a linear-in-features mean and a shared covariance.
 
