@@ -700,9 +700,10 @@ def _record_video(model: BaseAlgorithm, env_id: str, path: pathlib.Path, length:
             env = load_vec_normalize_from(normalize, env)
         recorder = VecVideoRecorder(env, folder, lambda step: step == 0, video_length=length, name_prefix="replay")
         obs: Any = recorder.reset()
+        state, starts = None, np.ones(1, dtype=bool)  # (time-indexed policies act on the step in the episode)
         for _ in range(length + 1):
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, _, _ = recorder.step(action)
+            action, state = model.predict(obs, state=state, episode_start=starts, deterministic=True)
+            obs, _, starts, _ = recorder.step(action)
         recorder.close()
         videos = sorted(pathlib.Path(folder).glob("*.mp4"))
         if not videos:

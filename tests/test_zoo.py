@@ -333,3 +333,23 @@ def test_record_video_and_package_a_replay(tmp_path):
     folder = hub.package_to_hub(model, "Pendulum-v1", tmp_path / "repo", n_eval_episodes=1, video_length=40)
     assert (folder / "replay.mp4").stat().st_size > 1000
     assert "*.mp4 filter=lfs" in (folder / ".gitattributes").read_text()
+
+
+def test_replay_video_passes_the_state_of_a_time_indexed_policy(tmp_path, monkeypatch):
+    """The hub's replay video plays a DMP as evaluate_policy does: each predict gets the state the last returned."""
+    pytest.importorskip("moviepy")
+    from sb3_policysearch import CMAES
+
+    model = CMAES("DMPPolicy", "ViaPointReaching-v0", n_envs=1, seed=0, policy_kwargs=dict(n_basis=2))
+    calls, real = [], model.predict
+
+    def spy(obs, state=None, episode_start=None, deterministic=True):
+        action, new_state = real(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+        calls.append((state, new_state))
+        return action, new_state
+
+    monkeypatch.setattr(model, "predict", spy)
+    hub._record_video(model, "ViaPointReaching-v0", tmp_path / "replay.mp4", 30, {})
+    assert (tmp_path / "replay.mp4").stat().st_size > 1000
+    assert calls[0][0] is None and all(calls[i][0] is calls[i - 1][1] for i in range(1, len(calls)))
+    assert calls[-1][1][0][0, 0] == len(calls)  # the step counter ran through the whole (unfinished) episode
