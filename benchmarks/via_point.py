@@ -35,17 +35,22 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "CMA-ES (ours)": ("CMAES", {}),
     "MORE (ours)": ("MORE", {}),
     "pycma": ("pycma", {}),
+    # PI2-CMA's three forms, on CMA-ES's DMP and step size: per basis function (Stulp & Sigaud 2012), per time
+    # step (every parameter at every step), and on the episode's total cost
+    "PI2-CMA per basis": ("PI2CMA", {"per_basis": True}),
+    "PI2-CMA per time step": ("PI2CMA", {"per_basis": False}),
+    "PI2-CMA episodic": ("PI2CMA", {"per_time_step": False}),
 }
 
 
 def zoo_entry(algo: str) -> dict[str, Any]:
-    """The shipped hyperparameters of ``algo`` on the via-point task (pycma takes CMA-ES's), with
+    """The shipped hyperparameters of ``algo`` on the via-point task (pycma and PI2-CMA take CMA-ES's), with
     ``policy_kwargs`` parsed from rl-zoo's ``"dict(...)"`` string (literals only)."""
     import yaml
 
     from sb3_policysearch.hub import _literal_dict
 
-    name = "cmaes" if algo == "pycma" else algo.lower()
+    name = "cmaes" if algo in ("pycma", "PI2CMA") else algo.lower()
     path = Path(__file__).parent.parent / "zoo_configs" / f"{name}.yml"
     entry = dict(yaml.safe_load(path.read_text())[ENV_ID])
     if isinstance(entry.get("policy_kwargs"), str):
@@ -178,7 +183,7 @@ def render(results: list[dict[str, Any]], budget: int, tolerance: float) -> None
     fig.tight_layout()
     fig.savefig(RESULTS / "via_point.png", dpi=120)
     plt.close(fig)
-    paths_figure(results, labels)
+    paths_figure(results, labels[:3])
     basis_figure()
 
 
@@ -261,6 +266,9 @@ def main() -> None:
     jobs = [(label, seed, args.budget, args.tolerance) for label in labels for seed in range(args.seeds)]
     with get_context("spawn").Pool(2) as pool:
         results = pool.map(run, jobs)
+    if args.only:  # keep the other rows
+        kept = [r for r in json.loads((RESULTS / "via_point.json").read_text()) if r["label"] not in labels]
+        results = sorted(kept + results, key=lambda r: (list(CONFIGS).index(r["label"]), r["seed"]))
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "via_point.json").write_text(json.dumps(results))
     render(results, args.budget, args.tolerance)

@@ -111,3 +111,68 @@ def test_the_engine_hands_over_each_episodes_reward_sequence():
     assert len(lengths) == 2 * rows.shape[0] and rows.shape[1] == max(lengths)
     # every step of every episode, once, halved (v5 pays 0 on the step that terminates the episode)
     assert rows.sum() == pytest.approx((sum(lengths) - len(lengths)) / 2)
+
+
+def test_per_basis_update_with_constant_activations_is_the_per_time_step_update():
+    rewards = np.random.default_rng(2).normal(size=(10, 6))
+    plain = search.make("pi2cma", 3, mean=np.ones(3), sigma=0.5, seed=0)
+    basis = search.make("pi2cma", 3, mean=np.ones(3), sigma=0.5, seed=0)
+    x = plain.ask()
+    np.testing.assert_array_equal(x, basis.ask())
+    plain.tell(x, rewards.sum(axis=1), step_rewards=rewards)
+    basis.tell(x, rewards.sum(axis=1), step_rewards=rewards, activations=np.full((3, 4), 2.0))  # (padded to 6)
+    np.testing.assert_allclose(basis.mean, plain.mean, rtol=1e-12)
+    np.testing.assert_allclose(basis.cov, plain.cov, rtol=1e-12)
+    with pytest.raises(ValueError, match="step_rewards too"):
+        basis.tell(x, rewards.sum(axis=1), activations=np.ones((3, 6)))
+    with pytest.raises(ValueError, match="shape"):
+        basis.tell(x, rewards.sum(axis=1), step_rewards=rewards, activations=np.ones((2, 6)))
+
+
+def test_per_basis_update_moves_each_parameter_with_the_steps_it_acts_on():
+    """Parameter 0 acts in the first half of the episode, parameter 1 in the second. Candidate 0 does well early
+    and badly late, candidate 1 the reverse: parameter 0 goes (almost) to candidate 0's value, parameter 1 to
+    candidate 1's, where the per-time-step form mixes the two for both."""
+    thetas = np.array([[1.0, 1.0], [-1.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
+    rewards = np.zeros((4, 10))
+    rewards[0, :5], rewards[0, 5:] = 1.0, -5.0  # (early: cost-to-go of the late part still counts)
+    rewards[1, :5], rewards[1, 5:] = -5.0, 1.0
+    rewards[2:, :] = -3.0
+    activations = np.zeros((2, 10))
+    activations[0, :5] = activations[1, 5:] = 1.0
+    opt = search.make("pi2cma", 2, mean=np.zeros(2), sigma=1.0, seed=0, population_size=4)
+    weights = opt.parameter_weights(rewards, activations)
+    np.testing.assert_allclose(weights.sum(axis=0), 1.0)
+    opt.tell(thetas, rewards.sum(axis=1), step_rewards=rewards, activations=activations)
+    late = opt.mean[1]
+    assert late < -0.9  # the late-acting parameter follows candidate 1, best on the late steps
+    per_step = search.make("pi2cma", 2, mean=np.zeros(2), sigma=1.0, seed=0, population_size=4)
+    per_step.tell(thetas, rewards.sum(axis=1), step_rewards=rewards)
+    assert abs(per_step.mean[0] - per_step.mean[1]) < 1e-12 and opt.mean[0] > per_step.mean[0]
+
+
+@pytest.mark.parametrize("per_basis", [True, False])
+def test_the_engine_hands_a_primitives_activations_to_pi2(per_basis):
+    from sb3_policysearch import PI2CMA
+
+    model = PI2CMA(
+        "DMPPolicy", "ViaPointReaching-v0", n_envs=2, seed=0, per_basis=per_basis, policy_kwargs=dict(n_basis=3)
+    )
+    seen = {}
+    tell = model.search.tell
+
+    def spy(thetas, returns, contexts=None, **kwargs):
+        seen.update(kwargs)
+        return tell(thetas, returns, contexts, **kwargs)
+
+    model.search.tell = spy
+    model.learn(1)
+    assert ("activations" in seen) == per_basis
+    if per_basis:
+        activations = seen["activations"]
+        assert activations.shape == (model.actor.dim, 100)
+        policy = model.policy
+        # weights: the basis function times the phase (one row per basis, per joint); the goal offsets: ones
+        phase = np.exp(-policy.alpha_x * (np.arange(100) + 0.5) / 100)
+        np.testing.assert_allclose(activations[: 3 * 5].reshape(5, 3, 100).sum(axis=1), np.tile(phase, (5, 1)))
+        np.testing.assert_array_equal(activations[15:], 1.0)

@@ -650,6 +650,14 @@ class EpisodicAlgorithm(BaseAlgorithm):
         cb.on_training_end()
         return self
 
+    def _step_reward_extras(self, step_rewards: np.ndarray) -> dict[str, Any]:
+        """Further arguments of ``tell`` with per-step rewards (PI2-CMA's parameter activations).
+
+        :param step_rewards: the generation's per-step rewards ``(n, T)``.
+        :return: keyword arguments (none here).
+        """
+        return {}
+
     def _adopt_changed_policy(self) -> None:
         """Centre the search on the policy's parameters when they were changed since the engine last wrote them
         (``model.policy.fit(demo)``, ``load_state_dict``), with a warning: training goes on from what the policy
@@ -698,7 +706,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
                             "per-step rewards are for non-contextual optimizers; this search is contextual"
                         )
                     # (an optimizer that takes per-step rewards: PI2-CMA, with record_step_rewards)
-                    stats = cast(Any, self.search).tell(thetas, returns, step_rewards=step_rewards)
+                    stats = cast(Any, self.search).tell(
+                        thetas, returns, step_rewards=step_rewards, **self._step_reward_extras(step_rewards)
+                    )
                 else:
                     stats = self.search.tell(thetas, returns, contexts)
             except _DIVERGENCE_ERRORS as exc:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -33,6 +34,9 @@ class PI2CMA(EpisodicAlgorithm):
         parameters).
     :param per_time_step: weight the candidates per time step by their cost-to-go (PI2's per-step form, from each
         episode's reward sequence); ``False``: by the episode's total cost only.
+    :param per_basis: with a policy that says when its parameters act (``parameter_activations``: the movement
+        primitives), average each parameter's per-step updates with its activation (PI2's per-basis form, Stulp &
+        Sigaud 2012); ``False``: every parameter at every step.
     :param init_policy: an SB3 policy or algorithm to start from.
     :param device: torch device.
     :param _init_setup_model: build the model at construction.
@@ -53,12 +57,14 @@ class PI2CMA(EpisodicAlgorithm):
         min_std: float = 0.0,
         diagonal: bool | None = None,
         per_time_step: bool = True,
+        per_basis: bool = True,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
         self.record_step_rewards = bool(per_time_step)
+        self.per_basis = bool(per_basis)
         super().__init__(
             policy,
             env,
@@ -70,3 +76,16 @@ class PI2CMA(EpisodicAlgorithm):
             _init_setup_model=_init_setup_model,
             **kwargs,
         )
+
+    def _step_reward_extras(self, step_rewards: np.ndarray) -> dict[str, Any]:
+        """The policy's parameter activations over the generation's steps (PI2's per-basis form), when it has
+        them and ``per_basis``.
+
+        :param step_rewards: the generation's per-step rewards ``(n, T)``.
+        :return: ``{"activations": (dim, T)}`` or nothing.
+        """
+        activations = getattr(self.policy, "parameter_activations", None)
+        if not self.per_basis or not callable(activations):
+            return {}
+        matrix = activations(step_rewards.shape[1])
+        return {} if matrix is None else {"activations": matrix}

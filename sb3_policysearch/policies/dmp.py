@@ -146,6 +146,20 @@ class DMPPolicy(MovementPrimitivePolicy):
         state[:, 0] = t + 1.0
         return y.copy(), z_next / (self.duration * self.dt)
 
+    def parameter_activations(self, steps: int) -> np.ndarray:
+        """A weight ``w_db`` acts through its basis function, ``psi_b(x) / sum psi (x) x`` at the step's mid-phase
+        (the forcing term's factor); a goal offset acts at every step.
+
+        :param steps: the steps ``0 .. steps-1``.
+        :return: ``(dim, steps)``, the weights row by row, then the goal offsets (with ``learn_goal``).
+        """
+        phase = np.exp(-self.alpha_x * (np.arange(steps) + 0.5) / self.duration)
+        basis = (normalized_rbf(phase, self.centers, self.widths) * phase[:, None]).T  # (n_basis, steps)
+        rows = [np.tile(basis, (self.n_dof, 1))]
+        if self.learn_goal:
+            rows.append(np.ones((self.n_dof, steps)))
+        return np.concatenate(rows)
+
     # ------------------------------------------------------------------ imitation
     def fit(self, demo: np.ndarray) -> DMPPolicy:
         """Set the weights (and the goal offsets) from a demonstrated trajectory by locally weighted regression

@@ -79,6 +79,16 @@ class ProMPPolicy(MovementPrimitivePolicy):
         slope = -gap / self.scale  # d log psi_i / ds
         return b, b * (slope - (b * slope).sum(axis=1, keepdims=True))
 
+    def parameter_activations(self, steps: int) -> np.ndarray:
+        """A weight ``w_di`` acts on the desired position of the next step by ``|b_i(s) - b_i(0)|`` (relative) or
+        ``b_i(s)`` (absolute).
+
+        :param steps: the steps ``0 .. steps-1``.
+        :return: ``(dim, steps)``, the weights row by row.
+        """
+        b, _ = self.basis(np.minimum((np.arange(steps) + 1.0) / self.duration, 1.0))
+        return np.tile(np.abs(b - self._origin).T, (self.n_dof, 1))
+
     def features(self, step: int) -> np.ndarray:
         """``H`` with ``y(step) = H theta`` (relative: ``y(step) - y_0``) for the searched vector ``theta``.
 

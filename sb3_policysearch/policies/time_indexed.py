@@ -181,6 +181,15 @@ class TimeIndexedPolicy(BasePolicy):
         """
         raise NotImplementedError
 
+    def parameter_activations(self, steps: int) -> np.ndarray | None:
+        """How much each searched parameter acts at each step (PI2's per-basis update), or None: every parameter
+        at every step.
+
+        :param steps: the steps ``0 .. steps-1``.
+        :return: ``(dim, steps)`` in the order of the searched vector (``named_parameters``), or None.
+        """
+        return None
+
     # ------------------------------------------------------------------ shared
     def numpy_params(self) -> Params:
         """The policy's own searched parameters, each with a leading axis of 1.

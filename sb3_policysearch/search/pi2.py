@@ -28,9 +28,16 @@ class PI2CMAOptimizer(SearchOptimizer):
     candidates by their cost-to-go ``S_ik = sum_{j >= i} c_jk``, ``P_ik ∝ exp(-h (S_ik - min_k S_ik) / (max_k S_ik -
     min_k S_ik))``, and the per-step updates are averaged with the weights ``(N - i)``. Both the mean and the
     covariance are linear in the weights, so the update is the episodic one with ``P_k = sum_i (N - i) P_ik /
-    sum_i (N - i)``. (The paper also weights by each basis function's activation at step ``i``; the parameters of
-    a generic policy act at every step, so those weights are one.) Rewards given only at the end reduce it to
-    the episodic weighting of the total cost.
+    sum_i (N - i)``. Rewards given only at the end reduce it to the episodic weighting of the total cost.
+
+    Per-basis form (Stulp & Sigaud 2012, Algorithm 1, the parameter update of PI2 for movement primitives): given
+    each parameter's activation ``g_ji`` at step ``i`` (``tell(..., activations=)``: a DMP weight acts through its
+    basis function, ``psi_j(x_i) x_i``), parameter ``j`` averages the per-step updates with the weights
+    ``(N - i) g_ji``: ``theta'_j = sum_k W_kj theta_kj``, ``W_kj = sum_i (N - i) g_ji P_ik / sum_i (N - i) g_ji``.
+    A weight of an early basis function then follows the candidates that did well early in the episode, one of a
+    late basis function those that did well late. The covariance keeps the time-averaged ``P_k`` (the paper's
+    ``Sigma = sum_i (N - i) sum_k P_ik eps_k eps_k' / sum_i (N - i)``). Activations that are one everywhere (the
+    parameters of a generic policy act at every step) give the per-time-step form.
 
     :param dim: search dimension.
     :param mean: initial mean.
@@ -70,6 +77,7 @@ class PI2CMAOptimizer(SearchOptimizer):
             raise ValueError("h must be > 0, cov_learning_rate in (0, 1] and min_std >= 0")
         self.h, self.cov_learning_rate, self.min_std = float(h), float(cov_learning_rate), float(min_std)
         self._step_rewards: np.ndarray | None = None
+        self._activations: np.ndarray | None = None
 
     @staticmethod
     def default_population_size(dim: int) -> int:
@@ -87,17 +95,28 @@ class PI2CMAOptimizer(SearchOptimizer):
         contexts: np.ndarray | None = None,
         *,
         step_rewards: np.ndarray | None = None,
+        activations: np.ndarray | None = None,
     ) -> dict[str, float]:
         """Update from evaluated candidates (see :meth:`SearchOptimizer.tell`), per time step when given
-        ``step_rewards``.
+        ``step_rewards``, per basis function when given ``activations`` too.
 
         :param thetas: the candidates ``(n, dim)``.
         :param returns: their returns ``(n,)``.
         :param contexts: not supported (PI2-CMA is not contextual).
         :param step_rewards: per-step rewards ``(n, T)`` of each candidate's episode (zeros after it ended; the
             mean over episodes when a candidate played several), whose rows sum to ``returns``.
+        :param activations: each parameter's activation per step ``(dim, T_a)``, ``>= 0`` (steps beyond ``T_a``
+            take its last column); needs ``step_rewards``.
         :return: update statistics.
         """
+        if activations is not None:
+            if step_rewards is None:
+                raise ValueError("activations weight the per-time-step update: pass step_rewards too")
+            activations = np.asarray(activations, dtype=np.float64)
+            if activations.ndim != 2 or activations.shape[0] != self.dim or activations.shape[1] < 1:
+                raise ValueError(f"activations must have shape (dim={self.dim}, n_steps), got {activations.shape}")
+            if not (np.all(np.isfinite(activations)) and np.all(activations >= 0)):
+                raise ValueError("activations must be finite and >= 0")
         if step_rewards is not None:
             step_rewards = np.asarray(step_rewards, dtype=np.float64)
             n = np.shape(thetas)[0]
@@ -109,11 +128,11 @@ class PI2CMAOptimizer(SearchOptimizer):
             sums = step_rewards.sum(axis=1)
             if not np.allclose(sums, np.asarray(returns, dtype=np.float64), rtol=1e-9, atol=1e-9):
                 raise ValueError("the rows of step_rewards must sum to the returns (pad ended episodes with zeros)")
-        self._step_rewards = step_rewards
+        self._step_rewards, self._activations = step_rewards, activations
         try:
             return super().tell(thetas, returns, contexts)
         finally:
-            self._step_rewards = None
+            self._step_rewards, self._activations = None, None
 
     def candidate_weights(self, returns: np.ndarray, step_rewards: np.ndarray | None = None) -> np.ndarray:
         """PI2's candidate probabilities: episodic ``P_k`` from the returns, or the ``(N - i)``-weighted average of
@@ -131,6 +150,27 @@ class PI2CMAOptimizer(SearchOptimizer):
         time_weights = (horizon - np.arange(horizon)).astype(np.float64)
         return p_steps @ (time_weights / time_weights.sum())
 
+    def parameter_weights(self, step_rewards: np.ndarray, activations: np.ndarray) -> np.ndarray:
+        """The per-basis weights ``W_kj = sum_i (N - i) g_ji P_ik / sum_i (N - i) g_ji`` (class docstring); a
+        parameter that is never active takes the time-averaged ``P_k``.
+
+        :param step_rewards: per-step rewards ``(n, T)``.
+        :param activations: ``(dim, T_a)``.
+        :return: ``(n, dim)``, each column summing to one.
+        """
+        horizon = step_rewards.shape[1]
+        if activations.shape[1] < horizon:
+            pad = np.repeat(activations[:, -1:], horizon - activations.shape[1], axis=1)
+            activations = np.concatenate([activations, pad], axis=1)
+        g = activations[:, :horizon] * (horizon - np.arange(horizon))[None, :]  # (dim, T): (N - i) g_ji
+        p_steps = exponential_weights(np.cumsum(step_rewards[:, ::-1], axis=1)[:, ::-1], self.h)  # (n, T)
+        total = g.sum(axis=1)
+        averaged = self.candidate_weights(np.zeros(len(step_rewards)), step_rewards)
+        weights = np.tile(averaged[:, None], (1, g.shape[0]))
+        active = total > 0
+        weights[:, active] = (p_steps @ g[active].T) / total[active]
+        return weights
+
     def _is_flat(self, returns: np.ndarray) -> bool:
         if self._step_rewards is None:
             return returns_are_flat(returns)
@@ -139,15 +179,19 @@ class PI2CMAOptimizer(SearchOptimizer):
     def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         old = self.dist
         p = self.candidate_weights(returns, self._step_rewards)
+        if self._activations is not None and self._step_rewards is not None:
+            mean = np.sum(self.parameter_weights(self._step_rewards, self._activations) * thetas, axis=0)
+        else:
+            mean = p @ thetas
         steps = thetas - old.mean
         if isinstance(old, DiagGaussian):
             var = (1.0 - self.cov_learning_rate) * old.std**2 + self.cov_learning_rate * (p @ steps**2)
             var = np.maximum(var, max(self.min_std**2, 1e-300 + 1e-14 * float(var.max())))
-            self.dist = DiagGaussian(p @ thetas, np.sqrt(var))
+            self.dist = DiagGaussian(mean, np.sqrt(var))
             return {"effective_samples": float(1.0 / np.sum(p**2))}
         new_cov = (steps * p[:, None]).T @ steps  # around the old mean
         cov = (1.0 - self.cov_learning_rate) * old.cov + self.cov_learning_rate * new_cov
         eigvals, basis = np.linalg.eigh(0.5 * (cov + cov.T))
         eigvals = np.maximum(eigvals, max(self.min_std**2, 1e-300 + 1e-14 * float(eigvals.max())))
-        self.dist = Gaussian(p @ thetas, cov=(basis * eigvals) @ basis.T)
+        self.dist = Gaussian(mean, cov=(basis * eigvals) @ basis.T)
         return {"effective_samples": float(1.0 / np.sum(p**2))}
