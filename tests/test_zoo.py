@@ -159,7 +159,7 @@ def test_train_and_enjoy_a_movement_primitive(tmp_path, capsys):
         ]
     )
     model = hub.load_checkpoint(logs / "cmaes" / f"{env_id}_1" / f"{env_id}.zip")
-    assert type(model.policy).__name__ == "DMPPolicy" and model.policy.n_basis == 5
+    assert type(model.policy).__name__ == "DMPPolicy" and model.policy.n_basis == 3  # the shipped entry
     (expected,), _ = evaluate_policy(
         model, make_vec_env(env_id, n_envs=1), n_eval_episodes=1, return_episode_rewards=True
     )
