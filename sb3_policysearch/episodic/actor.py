@@ -255,9 +255,10 @@ class BatchedActor:
 
     def _forward_stateful(self, obs: Obs) -> np.ndarray:
         params = self._slot_params()
-        self.state = self.stateful.advance(
-            obs, self.state, self._starting if self.state is not None else None, params, self.n_slots
-        )
+        if self.state is None:
+            self.state = self.stateful.initial_state(obs, params)
+        else:  # the engine's own rows: made anew in place where a slot began an episode (no copy, no checks)
+            self.stateful.restart_rows(obs, self.state, self._starting, params)
         self._starting[:] = False
         return self.stateful.step(obs, self.state, params)
 

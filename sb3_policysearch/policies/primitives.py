@@ -124,8 +124,7 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
         open_loop_start: float | list[float] = 0.0,
     ):
         super().__init__(observation_space, action_space, horizon)  # type: ignore[arg-type]
-        if not isinstance(n_basis, (int, np.integer)) or not 1 <= int(n_basis) <= MAX_BASIS:
-            raise ValueError(f"n_basis must be an integer in [1, {MAX_BASIS}], got {n_basis!r}")
+        n_basis = check_int(n_basis, "n_basis", 1, MAX_BASIS)
         if tracking not in TRACKING_LAWS:
             raise ValueError(f"tracking must be one of {TRACKING_LAWS}, got {tracking!r}")
         if duration is not None:
@@ -134,7 +133,7 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
         check_number(kd, "kd")
         check_number(action_scale, "action_scale", 0.0, open_low=True)
         check_number(dt, "dt", 0.0, open_low=True)
-        self.n_basis = int(n_basis)
+        self.n_basis = n_basis
         self.duration = self.horizon if duration is None else int(duration)
         self.tracking = tracking
         self.gain, self.kd = float(gain), float(kd)
@@ -167,9 +166,8 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
                 f"{self.action_dim} actions"
             )
         self.velocities = None
-        if velocity_indices is not None:
-            velocity_list = _index_list(velocity_indices, "velocity_indices")
-            assert velocity_list is not None
+        velocity_list = _index_list(velocity_indices, "velocity_indices")
+        if velocity_list is not None:
             self.velocities = ObservationEntries(observation_space, velocity_list, position_key, "velocity_indices")
             if self.velocities.size != self.positions.size:
                 raise ValueError("velocity_indices must list one velocity per tracked position")
@@ -193,7 +191,7 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
             tracking=tracking,
             gain=self.gain,
             action_scale=self.action_scale,
-            velocity_indices=None if velocity_indices is None else [int(v) for v in velocity_indices],
+            velocity_indices=velocity_list,
             kd=self.kd,
             dt=self.dt,
             open_loop_actions=open_loop,

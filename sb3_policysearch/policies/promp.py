@@ -21,7 +21,7 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-from sb3_policysearch.policies.primitives import MovementPrimitivePolicy
+from sb3_policysearch.policies.primitives import MovementPrimitivePolicy, normalized_rbf
 from sb3_policysearch.policies.time_indexed import Params, check_int, check_number
 from sb3_policysearch.search.linalg import condition_gaussian
 
@@ -63,6 +63,7 @@ class ProMPPolicy(MovementPrimitivePolicy):
         self.weights = nn.Parameter(th.zeros(self.n_dof, b))
         self.centers = np.linspace(0.0, 1.0, b) if b > 1 else np.array([0.5])
         self.scale = self.bandwidth * (1.0 / (b - 1) if b > 1 else 1.0)
+        self._widths = np.full(b, 0.5 / self.scale**2)  # psi_i(s) = exp(-(s - c_i)^2 / (2 scale^2))
         self._origin = self.basis(np.zeros(1))[0][0] if self.relative else np.zeros(b)
         self._kwargs.update(bandwidth=self.bandwidth, relative=self.relative)
 
@@ -72,11 +73,8 @@ class ProMPPolicy(MovementPrimitivePolicy):
         :param phase: ``s`` ``(n,)``.
         :return: ``b(s)`` and ``db/ds``, ``(n, n_basis)`` each.
         """
-        gap = (phase[:, None] - self.centers) / self.scale
-        log_psi = -0.5 * gap**2
-        psi = np.exp(log_psi - log_psi.max(axis=1, keepdims=True))
-        b = psi / psi.sum(axis=1, keepdims=True)
-        slope = -gap / self.scale  # d log psi_i / ds
+        b = normalized_rbf(phase, self.centers, self._widths)
+        slope = -(phase[:, None] - self.centers) / self.scale**2  # d log psi_i / ds
         return b, b * (slope - (b * slope).sum(axis=1, keepdims=True))
 
     def parameter_activations(self, steps: int) -> np.ndarray:

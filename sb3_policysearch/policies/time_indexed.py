@@ -282,22 +282,32 @@ class TimeIndexedPolicy(BasePolicy):
         if state is None:
             return self.initial_state(obs, params)
         rows = np.array(state, dtype=np.float64, copy=True)
-        if rows.shape == (n, self.state_dim) and not (np.all(np.isfinite(rows)) and np.all(rows[:, 0] >= 0)):
-            raise ValueError(f"{type(self).__name__}.predict got a state with NaN, inf or negative steps")
         if rows.shape != (n, self.state_dim):
             raise ValueError(
                 f"{type(self).__name__}.predict got a state of shape {rows.shape} for {n} observations; it takes "
                 f"the state its last call returned, shape ({n}, {self.state_dim}), or state=None to start episodes"
             )
+        if not (np.all(np.isfinite(rows)) and np.all(rows[:, 0] >= 0)):
+            raise ValueError(f"{type(self).__name__}.predict got a state with NaN, inf or negative steps")
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.shape != (n,):
                 raise ValueError(f"episode_start has shape {starts.shape}, expected ({n},)")
-            if starts.any():
-                sub_obs = {k: v[starts] for k, v in obs.items()} if isinstance(obs, dict) else obs[starts]
-                sub_params = {k: (v if v.shape[0] == 1 else v[starts]) for k, v in params.items()}
-                rows[starts] = self.initial_state(sub_obs, sub_params)
+            self.restart_rows(obs, rows, starts, params)
         return rows
+
+    def restart_rows(self, obs: Obs, rows: np.ndarray, starts: np.ndarray, params: Params) -> None:
+        """Make the rows of the episodes that start anew from their first observations, in place.
+
+        :param obs: the observations (a batch of ``n``).
+        :param rows: the state rows ``(n, state_dim)``, changed in place.
+        :param starts: ``(n,)`` bools: which episodes start.
+        :param params: the parameters (leading axis 1 or ``n``).
+        """
+        if starts.any():
+            sub_obs = {k: v[starts] for k, v in obs.items()} if isinstance(obs, dict) else obs[starts]
+            sub_params = {k: (v if v.shape[0] == 1 else v[starts]) for k, v in params.items()}
+            rows[starts] = self.initial_state(sub_obs, sub_params)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         """Not available: the action depends on the step within the episode.

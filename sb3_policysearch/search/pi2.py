@@ -144,11 +144,12 @@ class PI2CMAOptimizer(SearchOptimizer):
         """
         if step_rewards is None:
             return exponential_weights(returns, self.h)
+        return self._step_weights(step_rewards) @ _time_weights(step_rewards.shape[1], normalized=True)
+
+    def _step_weights(self, step_rewards: np.ndarray) -> np.ndarray:
+        """``P_ik``: one weighting of the candidates per time step, by their cost-to-go ``S_ik`` (``(n, T)``)."""
         reward_to_go = np.cumsum(step_rewards[:, ::-1], axis=1)[:, ::-1]  # -S_ik
-        p_steps = exponential_weights(reward_to_go, self.h)  # (n, T), one weighting per time step
-        horizon = step_rewards.shape[1]
-        time_weights = (horizon - np.arange(horizon)).astype(np.float64)
-        return p_steps @ (time_weights / time_weights.sum())
+        return exponential_weights(reward_to_go, self.h)
 
     def parameter_weights(self, step_rewards: np.ndarray, activations: np.ndarray) -> np.ndarray:
         """The per-basis weights ``W_kj = sum_i (N - i) g_ji P_ik / sum_i (N - i) g_ji`` (class docstring); a
@@ -162,10 +163,11 @@ class PI2CMAOptimizer(SearchOptimizer):
         if activations.shape[1] < horizon:
             pad = np.repeat(activations[:, -1:], horizon - activations.shape[1], axis=1)
             activations = np.concatenate([activations, pad], axis=1)
-        g = activations[:, :horizon] * (horizon - np.arange(horizon))[None, :]  # (dim, T): (N - i) g_ji
-        p_steps = exponential_weights(np.cumsum(step_rewards[:, ::-1], axis=1)[:, ::-1], self.h)  # (n, T)
+        time_weights = _time_weights(horizon, normalized=False)
+        g = activations[:, :horizon] * time_weights[None, :]  # (dim, T): (N - i) g_ji
+        p_steps = self._step_weights(step_rewards)  # (n, T)
         total = g.sum(axis=1)
-        averaged = self.candidate_weights(np.zeros(len(step_rewards)), step_rewards)
+        averaged = p_steps @ (time_weights / time_weights.sum())
         weights = np.tile(averaged[:, None], (1, g.shape[0]))
         active = total > 0
         weights[:, active] = (p_steps @ g[active].T) / total[active]
@@ -195,3 +197,9 @@ class PI2CMAOptimizer(SearchOptimizer):
         eigvals = np.maximum(eigvals, max(self.min_std**2, 1e-300 + 1e-14 * float(eigvals.max())))
         self.dist = Gaussian(mean, cov=(basis * eigvals) @ basis.T)
         return {"effective_samples": float(1.0 / np.sum(p**2))}
+
+
+def _time_weights(horizon: int, normalized: bool) -> np.ndarray:
+    """PI2's weights ``N - i`` of the time steps ``i = 0 .. N-1`` (summing to one when ``normalized``)."""
+    weights = (horizon - np.arange(horizon)).astype(np.float64)
+    return weights / weights.sum() if normalized else weights
