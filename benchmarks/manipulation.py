@@ -30,6 +30,40 @@ CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "zoo_configs"
 #: SAC's published numbers (robosuite v1.5 benchmark, Panda, OSC_POSE): return at 0.5M steps and final
 PUBLISHED_SAC = {"Lift": (304.0, 398.0), "Door": (432.0, 362.0)}
 EVAL_EPISODES = 5
+#: the DMP cells evaluate on more episodes: their success rate over cube placements is the quantity of interest
+DMP_EVAL_EPISODES = 10
+
+#: the episodic cells' policy: a Cartesian DMP on ``robot0_eef_pos`` (observation 35:38) in OSC_POSE's 0.05 m
+#: delta units (the orientation held, actions 3-5 at zero), the gripper (action 6) an open-loop fourth degree of
+#: freedom starting open (-1); 4 basis functions and a goal per degree of freedom: 20 parameters
+DMP_KWARGS: dict[str, Any] = {
+    "n_basis": 4,
+    "position_indices": [35, 36, 37],
+    "action_indices": [0, 1, 2],
+    "tracking": "delta",
+    "action_scale": 0.05,
+    "open_loop_actions": [6],
+    "open_loop_start": -1.0,
+}
+#: the context of the contextual cells: the object relative to the gripper in the first observation
+#: (Lift: ``gripper_to_cube_pos``, observation 57:60)
+DMP_CONTEXT = {"Lift": [57, 58, 59]}
+#: the demonstration each DMP cell starts from (fitted by ``DMPPolicy.fit``), made for the *mean* placement:
+#: keyframes ``(step, gripper offset from its start in m, gripper command)``, linearly interpolated. Lift: above
+#: the cube, down to it, close, lift 15 cm. It is one scripted demonstration at the nominal cube offset
+#: (0.11, 0, -0.18) m; the search has to adapt it to where the cube really is.
+DMP_DEMOS = {
+    "Lift": [
+        (0, (0.0, 0.0, 0.0), -1.0),
+        (120, (0.11, 0.0, -0.10), -1.0),
+        (200, (0.11, 0.0, -0.185), -1.0),
+        (240, (0.11, 0.0, -0.185), 1.0),
+        (330, (0.11, 0.0, -0.03), 1.0),
+        (500, (0.11, 0.0, -0.03), 1.0),
+    ]
+}
+#: the episodic cells: (algorithm class name, contextual?)
+DMP_CELLS = {"dmp-creps": ("REPS", True), "dmp-reps": ("REPS", False)}
 
 
 def env_id(task: str) -> str:
@@ -48,6 +82,48 @@ def config(algo: str, task: str) -> dict[str, Any]:
         params = {key: value for key, value in params.items() if key in keep}
         params["batch_size"] = 64  # SB3's PPO default
     return params
+
+
+def dmp_demo(task: str, horizon: int = 500) -> np.ndarray:
+    """The scripted demonstration of :data:`DMP_DEMOS` as positions ``(horizon + 1, 4)`` relative to the start.
+
+    :param task: the task.
+    :param horizon: the episode length in steps.
+    :return: the demo (three gripper offsets, then the gripper command).
+    """
+    keys = DMP_DEMOS[task]
+    steps = np.arange(horizon + 1)
+    times = [k[0] for k in keys]
+    columns = [np.interp(steps, times, [k[1][i] for k in keys]) for i in range(3)]
+    columns.append(np.interp(steps, times, [k[2] for k in keys]))
+    return np.stack(columns, axis=1)
+
+
+def make_dmp_model(algo: str, task: str, seed: int) -> tuple[Any, Any]:
+    """A DMP cell's model (:data:`DMP_CELLS`): the DMP fitted to the task's demonstration, searched by REPS with
+    ``sigma`` 0.02 (m, and gripper units) around it, contextual over the object's offset or not.
+
+    :param algo: a key of :data:`DMP_CELLS`.
+    :param task: the task.
+    :param seed: the seed.
+    :return: the model and its env.
+    """
+    import gymnasium as gym
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_policysearch import ALGORITHMS
+    from sb3_policysearch.policies import DMPPolicy
+
+    name, contextual = DMP_CELLS[algo]
+    probe = gym.make(env_id(task))
+    policy = DMPPolicy(probe.observation_space, probe.action_space, horizon=500, **DMP_KWARGS).fit(dmp_demo(task))
+    probe.close()
+    env = make_vec_env(env_id(task), n_envs=4, seed=seed)
+    extra: dict[str, Any] = {"context": DMP_CONTEXT[task]} if contextual else {}
+    model = ALGORITHMS[name.lower()](
+        DMPPolicy, env, init_policy=policy, sigma=0.02, population_size=24, seed=seed, verbose=0, **extra
+    )
+    return model, env
 
 
 def make_model(algo: str, task: str, seed: int, params: dict[str, Any]) -> tuple[Any, Any]:
@@ -85,8 +161,9 @@ def evaluate_episodes(model: Any, env_id_: str, seed: int, n_episodes: int) -> t
         env.obs_rms = train_norm.obs_rms
     returns, successes, total = [], [], 0.0
     obs = env.reset()
+    state, done = None, np.ones(1, dtype=bool)  # (a time-indexed policy's state, SB3's recurrent contract)
     while len(returns) < n_episodes:
-        action, _ = model.predict(obs, deterministic=True)
+        action, state = model.predict(obs, state=state, episode_start=done, deterministic=True)
         obs, reward, done, info = env.step(action)
         total += float(env.get_original_reward()[0]) if train_norm is not None else float(reward[0])
         if done[0]:
@@ -97,9 +174,9 @@ def evaluate_episodes(model: Any, env_id_: str, seed: int, n_episodes: int) -> t
     return float(np.mean(returns)), float(np.mean(successes))
 
 
-def evaluate(model: Any, task: str, seed: int) -> tuple[float, float]:
-    """Mean return and success rate of the deterministic policy over :data:`EVAL_EPISODES` episodes."""
-    return evaluate_episodes(model, env_id(task), seed, EVAL_EPISODES)
+def evaluate(model: Any, task: str, seed: int, n_episodes: int = EVAL_EPISODES) -> tuple[float, float]:
+    """Mean return and success rate of the deterministic policy over ``n_episodes`` episodes."""
+    return evaluate_episodes(model, env_id(task), seed, n_episodes)
 
 
 class ZeroAction:
@@ -111,7 +188,7 @@ class ZeroAction:
     def __init__(self, shape: tuple[int, ...]):
         self.shape = shape
 
-    def predict(self, obs: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
+    def predict(self, obs: Any, deterministic: bool = True, **_: Any) -> tuple[np.ndarray, None]:
         return np.zeros((1, *self.shape), np.float32), None
 
     def get_vec_normalize_env(self) -> None:
@@ -134,13 +211,27 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
     CELLS.mkdir(parents=True, exist_ok=True)
     stem = f"{algo}_{task}_s{seed}"
     record_path, model_path, stats_path = (CELLS / f"{stem}{ext}" for ext in (".json", ".zip", ".vecnorm.json"))
-    params = config(algo, task)
+    n_eval = EVAL_EPISODES
+    if algo in DMP_CELLS:
+        name, contextual = DMP_CELLS[algo]
+        params: dict[str, Any] = {"algo": name, "policy": "DMPPolicy", "policy_kwargs": DMP_KWARGS, "sigma": 0.02}
+        params.update(population_size=24, n_envs=4, demo=DMP_DEMOS[task])
+        params.update(context=DMP_CONTEXT[task] if contextual else None)
+        model, env = make_dmp_model(algo, task, seed)
+        n_eval = DMP_EVAL_EPISODES
+    else:
+        params = config(algo, task)
+        model, env = make_model(algo, task, seed, params)
     record: dict[str, Any] = {"algo": algo, "task": task, "seed": seed, "budget": steps, "config": params}
     record.update(evals=[], train_s=0.0, eval_steps=0)
-    model, env = make_model(algo, task, seed, params)
+    if algo in DMP_CELLS and not model_path.is_file():  # the demonstration's own score: the curve's start
+        mean, success = evaluate(model, task, 10_000 + seed, n_eval)
+        record["evals"].append({"steps": 0, "return": mean, "success": success, "train_return": float("nan")})
+        record["eval_steps"] += n_eval * 500
+        print(f"{stem}: the demonstration, eval {mean:.1f} success {success:.2f}", flush=True)
     if model_path.is_file() and record_path.is_file():
         record = json.loads(record_path.read_text())
-        cls = PPO if algo == "ppo" else ALGORITHMS[algo]
+        cls = PPO if algo == "ppo" else ALGORITHMS[DMP_CELLS[algo][0].lower() if algo in DMP_CELLS else algo]
         if model.get_vec_normalize_env() is not None:
             env = hub.load_vec_normalize(stats_path, env.venv, training=True)
         model = hub.load_checkpoint(model_path, algo=cls, env=env, seed=seed + len(record["evals"]))
@@ -149,8 +240,8 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
         start = time.perf_counter()
         model.learn(min(chunk, steps - model.num_timesteps), reset_num_timesteps=False)
         record["train_s"] += time.perf_counter() - start
-        mean, success = evaluate(model, task, 10_000 + seed)
-        record["eval_steps"] += EVAL_EPISODES * 500
+        mean, success = evaluate(model, task, 10_000 + seed, n_eval)
+        record["eval_steps"] += n_eval * 500
         train = [ep["r"] for ep in model.ep_info_buffer] if model.ep_info_buffer else [float("nan")]
         record["evals"].append(
             {"steps": model.num_timesteps, "return": mean, "success": success, "train_return": float(np.mean(train))}
@@ -232,7 +323,12 @@ def render() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", choices=["trpo", "ppo", "cmaes", "zero"], help="zero: the do-nothing policy")
+    parser.add_argument(
+        "--algo",
+        choices=["trpo", "ppo", "cmaes", "zero", *DMP_CELLS],
+        help="zero: the do-nothing policy; dmp-creps / dmp-reps: contextual REPS / REPS over a DMP started from a "
+        "scripted demonstration",
+    )
     parser.add_argument("--task", choices=list(PUBLISHED_SAC))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=500_000)

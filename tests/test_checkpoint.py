@@ -265,3 +265,19 @@ def test_types_are_kept_or_refused_never_converted():
         float("inf"),
         -float("inf"),
     ]
+
+
+@pytest.mark.parametrize(
+    ("context", "message"),
+    [([10**9], r"must be indices in \[0, 3\)"), ({"a": 1}, "non-empty list of indices"), ("os.system", "not a key")],
+)
+def test_crafted_context_entries_are_refused_at_load(tmp_path, context, message):
+    env = make_vec_env("Pendulum-v1", n_envs=2)
+    REPS("LinearPolicy", env, seed=0, context=[0, 2], population_size=4).save(tmp_path / "honest.zip")
+    with zipfile.ZipFile(tmp_path / "honest.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    assert document["attributes"]["context"] == [0, 2]
+    document["attributes"]["context"] = context
+    _rewrite(tmp_path / "honest.zip", tmp_path / "bad.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match=message):
+        load_checkpoint(tmp_path / "bad.zip", algo=REPS, env=env)

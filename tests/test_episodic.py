@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from sb3_policysearch import ALGORITHMS, CEM, MORE, PGPE, REPS, EpisodicAlgorithm, LinearPolicy
+from sb3_policysearch import ALGORITHMS, CEM, MORE, PGPE, REPS, EpisodicAlgorithm, LinearPolicy, hub
 from sb3_policysearch.episodic.actor import BatchedActor
 from tests.envs import PointEnv, TupleObsEnv
 from tests.helpers import fetch_env
@@ -410,3 +410,41 @@ def test_context_errors():
         CEM("GoalErrorPolicy", fetch_env(1), context="desired_goal")
     with pytest.raises(ValueError, match="GoalErrorPolicy needs a Dict observation space"):
         CEM("GoalErrorPolicy", make_vec_env("InvertedPendulum-v5", n_envs=1))
+
+
+def test_index_contexts_read_entries_of_a_flat_observation_and_save_as_plain_data(tmp_path):
+    env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0)
+    model = REPS("LinearPolicy", env, seed=0, context=(1, 3), population_size=4, normalize_obs=False)
+    assert model.context == [1, 3] and model.search.context_dim == 2
+    told = []
+    original_tell = model.search.tell
+
+    def recording_tell(thetas, returns, contexts=None):
+        told.append(np.array(contexts))
+        return original_tell(thetas, returns, contexts)
+
+    model.search.tell = recording_tell
+    model.learn(200)
+    obs = env.reset()
+    np.testing.assert_array_equal(model.contexts_of(obs), obs[:, [1, 3]].astype(np.float64))
+    assert told and told[0].shape == (4, 2)
+    # predict acts with M phi(c) for each observation's entries 1 and 3
+    actions, _ = model.predict(obs, deterministic=True)
+    for k in range(2):
+        model.actor.set_vector(model.search.mean_for(obs[k : k + 1, [1, 3]].astype(np.float64))[0])
+        np.testing.assert_allclose(actions[k], model.policy.predict(obs[k : k + 1])[0][0], atol=1e-6)
+    model.save(tmp_path / "ctx.zip")
+    loaded = hub.load_checkpoint(tmp_path / "ctx.zip", algo=REPS, env=env)  # pickle-free: the indices are JSON
+    assert loaded.context == [1, 3]
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], actions, atol=1e-6)
+    for bad, match in [
+        ([], "non-empty list of indices"),
+        ([1, 1], "must be distinct"),
+        ([4], r"must be indices in \[0, 4\)"),
+        ([True], "non-empty list of indices"),
+        (2.0, "non-empty list of indices"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            REPS("LinearPolicy", env, context=bad)
+    with pytest.raises(ValueError, match="indexes a flat Box observation"):
+        REPS("GoalErrorPolicy", fetch_env(1), context=[0])

@@ -49,7 +49,7 @@ from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.common.vec_env import OBSERVATION_TRANSFORMS
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
-from sb3_policysearch.episodic.contexts import CONTEXT_FEATURES, ContextSpec, predict_contextual
+from sb3_policysearch.episodic.contexts import CONTEXT_FEATURES, Context, ContextSpec, check_context, predict_contextual
 from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError
 from sb3_policysearch.episodic.hyperparameters import (
     apply_schedules,
@@ -158,7 +158,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         arguments; a value given both ways, differently, is refused, and so is one the optimizer that is built
         does not take (e.g. ``diagonal`` with ``context=...``).
     :param context: makes the search contextual, ``pi(theta | c) = N(M phi(c), Sigma)``: the key of a Dict
-        observation (e.g. ``"desired_goal"``) or a function from a batch of observations to contexts ``(n, k)``.
+        observation (e.g. ``"desired_goal"``), a list of indices into a flat Box observation (e.g. robosuite
+        Lift's ``gripper_to_cube_pos``, ``[57, 58, 59]``), or a function from a batch of observations to contexts
+        ``(n, k)`` (a key or indices save as plain data; a function must be passed back to ``load_checkpoint`` in
+        ``custom_objects``).
         The context is read from each episode's first observation, and the candidate is drawn for it; each
         group of ``candidates_per_context`` candidates gets its own reset seed (common random numbers would give
         every candidate the same context). ``predict`` acts with ``M phi(c)`` for the context of the observation
@@ -225,7 +228,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         normalize_obs: bool | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         search_kwargs: dict[str, Any] | None = None,
-        context: str | Callable[[Any], np.ndarray] | None = None,
+        context: Context | None = None,
         candidates_per_context: int | None = None,
         context_features: str = "auto",
         n_envs: int = 8,
@@ -291,7 +294,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             type(self), _search_hyperparameters or {}, search_kwargs
         )
         check_schedules(type(self).__name__, self.schedulable, self.search_kwargs)
-        self.context = context
+        self.context = None if context is None else check_context(context)
         if context_features not in CONTEXT_FEATURES:
             raise ValueError(
                 f"context_features must be one of {', '.join(map(repr, CONTEXT_FEATURES))}, got {context_features!r}"

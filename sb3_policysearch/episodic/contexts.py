@@ -1,11 +1,12 @@
 """Contexts of the contextual episodic search, ``pi(theta | c) = N(M phi(c), Sigma)``.
 
 What the engine needs to know about contexts, in one place: how a context is read from a batch of observations
-(a Dict key or a function), its dimension, whether the search mean ignores it (``context_features``), how many
-candidates share one (``candidates_per_context``), what the contextual optimizer is given, how the default
-population is rounded, and how ``predict`` acts with the mean for the context of each observation.
-:class:`ContextSpec` holds the user's choices; the population evaluation draws candidates through it
-(:mod:`sb3_policysearch.episodic.evaluation` asks for a context per candidate and nothing more).
+(a Dict key, indices of a flat Box observation, or a function), its dimension, whether the search mean ignores
+it (``context_features``), how many candidates share one (``candidates_per_context``), what the contextual
+optimizer is given, how the default population is rounded, and how ``predict`` acts with the mean for the
+context of each observation. :class:`ContextSpec` holds the user's choices; the population evaluation draws
+candidates through it (:mod:`sb3_policysearch.episodic.evaluation` asks for a context per candidate and nothing
+more).
 """
 
 from __future__ import annotations
@@ -20,11 +21,36 @@ from stable_baselines3.common.utils import is_vectorized_observation
 from sb3_policysearch import search
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.policies.time_indexed import ObservationEntries
 
-__all__ = ["CONTEXT_FEATURES", "ContextSpec", "batch_of_one", "predict_contextual"]
+__all__ = ["CONTEXT_FEATURES", "Context", "ContextSpec", "batch_of_one", "check_context", "predict_contextual"]
 
 #: the accepted values of ``context_features``
 CONTEXT_FEATURES = ("auto", "linear", "quadratic", "constant")
+
+#: what ``context=...`` takes: a Dict key, indices of a flat Box observation, or a function of the observations
+Context = str | list[int] | Callable[[Any], np.ndarray]
+
+
+def check_context(context: Any) -> Context:
+    """``context`` in its stored form (indices as a list of ints, which saves as plain JSON).
+
+    :param context: a Dict key, a sequence of indices into a flat Box observation, or a function from a batch of
+        observations to contexts ``(n, k)``.
+    :return: the context.
+    :raises ValueError: for anything else (an empty or non-integer index list, a number, ...).
+    """
+    if isinstance(context, str) or callable(context):
+        return context
+    if isinstance(context, (list, tuple)) and context:
+        if all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in context):
+            if len(set(context)) != len(context):
+                raise ValueError(f"context indices must be distinct, got {list(context)}")
+            return [int(i) for i in context]
+    raise ValueError(
+        f"context must be a Dict observation key (e.g. 'desired_goal'), a non-empty list of indices into a flat "
+        f"Box observation (e.g. [57, 58, 59]), or a function of a batch of observations, got {context!r:.80}"
+    )
 
 
 def batch_of_one(observation: Any) -> Any:
@@ -41,9 +67,9 @@ def batch_of_one(observation: Any) -> Any:
 class ContextSpec:
     """The context choices of a contextual episodic algorithm.
 
-    :param context: the key of a Dict observation or a function from a batch of observations to contexts
-        ``(n, k)``.
-    :param features: ``"auto"``, ``"linear"`` or ``"constant"`` (see ``EpisodicAlgorithm``'s
+    :param context: the key of a Dict observation, indices into a flat Box observation, or a function from a
+        batch of observations to contexts ``(n, k)`` (see :func:`check_context`).
+    :param features: ``"auto"``, ``"linear"``, ``"quadratic"`` or ``"constant"`` (see ``EpisodicAlgorithm``'s
         ``context_features``).
     :param candidates_per_context: candidates that share a reset seed and so a context (None: the default).
     :param policy_class: the policy class (its ``context_inputs`` decide ``features="auto"``).
@@ -52,13 +78,21 @@ class ContextSpec:
 
     def __init__(
         self,
-        context: str | Callable[[Any], np.ndarray],
+        context: Context,
         features: str,
         candidates_per_context: int | None,
         policy_class: type,
         observation_space: spaces.Space,
     ):
-        self.context = context
+        self.context = check_context(context)
+        self._entries: ObservationEntries | None = None
+        if isinstance(self.context, list):
+            if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+                raise ValueError(
+                    f"context={self.context} indexes a flat Box observation, but the observation space is "
+                    f"{observation_space}: use a Dict key or a function of the observations"
+                )
+            self._entries = ObservationEntries(observation_space, self.context, None, "context")
         self.features = features
         self.candidates_per_context = candidates_per_context
         self.policy_class = policy_class
@@ -71,6 +105,8 @@ class ContextSpec:
         :return: contexts ``(n, k)``.
         :raises ValueError: when the context key is not an entry of the observations.
         """
+        if self._entries is not None:
+            return self._entries.read(observation)
         if isinstance(self.context, str):
             if not isinstance(observation, dict) or self.context not in observation:
                 raise ValueError(
@@ -79,6 +115,7 @@ class ContextSpec:
                 )
             value = np.asarray(observation[self.context], dtype=np.float64)
             return value.reshape(value.shape[0], -1)
+        assert callable(self.context)
         contexts = np.asarray(self.context(observation), dtype=np.float64)
         return contexts.reshape(contexts.shape[0], -1)
 
@@ -114,6 +151,8 @@ class ContextSpec:
         :raises ValueError: when the context key is not a key of the observation space.
         """
         space = self.observation_space
+        if self._entries is not None:
+            return self._entries.size
         if isinstance(self.context, str):
             if not isinstance(space, spaces.Dict) or self.context not in space.spaces:
                 raise ValueError(
