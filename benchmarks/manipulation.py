@@ -35,9 +35,8 @@ DMP_EVAL_EPISODES = 10
 
 #: the episodic cells' policy: a Cartesian DMP on ``robot0_eef_pos`` (observation 35:38) in OSC_POSE's 0.05 m
 #: delta units (the orientation held, actions 3-5 at zero), the gripper (action 6) an open-loop fourth degree of
-#: freedom starting open (-1); 4 basis functions and a goal per degree of freedom: 20 parameters
+#: freedom starting open (-1); ``n_basis`` basis functions and a goal per degree of freedom
 DMP_KWARGS: dict[str, Any] = {
-    "n_basis": 4,
     "position_indices": [35, 36, 37],
     "action_indices": [0, 1, 2],
     "tracking": "delta",
@@ -45,22 +44,41 @@ DMP_KWARGS: dict[str, Any] = {
     "open_loop_actions": [6],
     "open_loop_start": -1.0,
 }
-#: the context of the contextual cells: the object relative to the gripper in the first observation
-#: (Lift: ``gripper_to_cube_pos``, observation 57:60)
-DMP_CONTEXT = {"Lift": [57, 58, 59]}
-#: the demonstration each DMP cell starts from (fitted by ``DMPPolicy.fit``), made for the *mean* placement:
-#: keyframes ``(step, gripper offset from its start in m, gripper command)``, linearly interpolated. Lift: above
-#: the cube, down to it, close, lift 15 cm. It is one scripted demonstration at the nominal cube offset
-#: (0.11, 0, -0.18) m; the search has to adapt it to where the cube really is.
-DMP_DEMOS = {
-    "Lift": [
-        (0, (0.0, 0.0, 0.0), -1.0),
-        (120, (0.11, 0.0, -0.10), -1.0),
-        (200, (0.11, 0.0, -0.185), -1.0),
-        (240, (0.11, 0.0, -0.185), 1.0),
-        (330, (0.11, 0.0, -0.03), 1.0),
-        (500, (0.11, 0.0, -0.03), 1.0),
-    ]
+#: per task: the basis functions per degree of freedom (Door's five phases need 10 to be reproduced), the
+#: context of the contextual cells (observation entries read at the episode's start: Lift's
+#: ``gripper_to_cube_pos``, 57:60; Door's ``door_to_eef_pos`` and ``handle_to_eef_pos``, 57:63, whose difference
+#: carries the door's rotation), and the one scripted demonstration each DMP cell starts from (fitted by
+#: ``DMPPolicy.fit``), made for the *mean* placement as keyframes ``(step, gripper offset from its start in m,
+#: gripper command)``, linearly interpolated. Lift: above the cube at its mean offset (0.11, 0, -0.18) m, down,
+#: close, lift 15 cm. Door: above the handle bar 9 cm from the handle's reference point at its mean offset
+#: (-0.04, -0.245, 0.06) m, down, close, press the lever 6 cm, pull 22 cm towards the robot. The search has to
+#: adapt the demonstration to where the object really is.
+DMP_TASKS: dict[str, dict[str, Any]] = {
+    "Lift": {
+        "n_basis": 4,
+        "context": [57, 58, 59],
+        "demo": [
+            (0, (0.0, 0.0, 0.0), -1.0),
+            (120, (0.11, 0.0, -0.10), -1.0),
+            (200, (0.11, 0.0, -0.185), -1.0),
+            (240, (0.11, 0.0, -0.185), 1.0),
+            (330, (0.11, 0.0, -0.03), 1.0),
+            (500, (0.11, 0.0, -0.03), 1.0),
+        ],
+    },
+    "Door": {
+        "n_basis": 10,
+        "context": [57, 58, 59, 60, 61, 62],
+        "demo": [
+            (0, (0.0, 0.0, 0.0), -1.0),
+            (100, (0.05, -0.245, 0.12), -1.0),
+            (160, (0.05, -0.245, 0.06), -1.0),
+            (200, (0.05, -0.245, 0.06), 1.0),
+            (260, (0.05, -0.245, 0.0), 1.0),
+            (420, (0.05, -0.025, -0.04), 1.0),
+            (500, (0.05, -0.025, -0.04), 1.0),
+        ],
+    },
 }
 #: the episodic cells: (algorithm class name, contextual?)
 DMP_CELLS = {"dmp-creps": ("REPS", True), "dmp-reps": ("REPS", False)}
@@ -85,13 +103,13 @@ def config(algo: str, task: str) -> dict[str, Any]:
 
 
 def dmp_demo(task: str, horizon: int = 500) -> np.ndarray:
-    """The scripted demonstration of :data:`DMP_DEMOS` as positions ``(horizon + 1, 4)`` relative to the start.
+    """The scripted demonstration of :data:`DMP_TASKS` as positions ``(horizon + 1, 4)`` relative to the start.
 
     :param task: the task.
     :param horizon: the episode length in steps.
     :return: the demo (three gripper offsets, then the gripper command).
     """
-    keys = DMP_DEMOS[task]
+    keys = DMP_TASKS[task]["demo"]
     steps = np.arange(horizon + 1)
     times = [k[0] for k in keys]
     columns = [np.interp(steps, times, [k[1][i] for k in keys]) for i in range(3)]
@@ -116,10 +134,11 @@ def make_dmp_model(algo: str, task: str, seed: int) -> tuple[Any, Any]:
 
     name, contextual = DMP_CELLS[algo]
     probe = gym.make(env_id(task))
-    policy = DMPPolicy(probe.observation_space, probe.action_space, horizon=500, **DMP_KWARGS).fit(dmp_demo(task))
+    kwargs = {**DMP_KWARGS, "n_basis": DMP_TASKS[task]["n_basis"]}
+    policy = DMPPolicy(probe.observation_space, probe.action_space, horizon=500, **kwargs).fit(dmp_demo(task))
     probe.close()
     env = make_vec_env(env_id(task), n_envs=4, seed=seed)
-    extra: dict[str, Any] = {"context": DMP_CONTEXT[task]} if contextual else {}
+    extra: dict[str, Any] = {"context": DMP_TASKS[task]["context"]} if contextual else {}
     model = ALGORITHMS[name.lower()](
         DMPPolicy, env, init_policy=policy, sigma=0.02, population_size=24, seed=seed, verbose=0, **extra
     )
@@ -214,9 +233,10 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
     n_eval = EVAL_EPISODES
     if algo in DMP_CELLS:
         name, contextual = DMP_CELLS[algo]
-        params: dict[str, Any] = {"algo": name, "policy": "DMPPolicy", "policy_kwargs": DMP_KWARGS, "sigma": 0.02}
-        params.update(population_size=24, n_envs=4, demo=DMP_DEMOS[task])
-        params.update(context=DMP_CONTEXT[task] if contextual else None)
+        kwargs = {**DMP_KWARGS, "n_basis": DMP_TASKS[task]["n_basis"]}
+        params: dict[str, Any] = {"algo": name, "policy": "DMPPolicy", "policy_kwargs": kwargs, "sigma": 0.02}
+        params.update(population_size=24, n_envs=4, demo=DMP_TASKS[task]["demo"])
+        params.update(context=DMP_TASKS[task]["context"] if contextual else None)
         model, env = make_dmp_model(algo, task, seed)
         n_eval = DMP_EVAL_EPISODES
     else:
@@ -264,9 +284,9 @@ def render() -> None:
     """``results/manipulation.md`` and ``.png`` from the finished and unfinished cells."""
     records = [json.loads(path.read_text()) for path in sorted(CELLS.glob("*.json")) if ".vecnorm" not in path.name]
     lines = [
-        "| task | algorithm | seeds | eval return at 500k, mean [min, max] | success at 500k | "
+        "| task | algorithm | seeds | budget | eval return at the budget, mean [min, max] | success at the budget | "
         "SAC published (0.5M / final) | steps/s |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for task in PUBLISHED_SAC:
         for algo in dict.fromkeys(r["algo"] for r in records):
@@ -288,12 +308,17 @@ def render() -> None:
                 if r not in done
             ]
             seeds = f"{len(done)} done" + (f"; unfinished {', '.join(partial)}" if partial else "")
-            lines.append(f"| {task} | {algo} | {seeds} | {result} | {succ} | {sac[0]:.0f} / {sac[1]:.0f} | {speed} |")
+            budget = f"{cell[0]['budget'] // 1000}k" if cell[0]["budget"] else "-"
+            lines.append(
+                f"| {task} | {algo} | {seeds} | {budget} | {result} | {succ} | {sac[0]:.0f} / {sac[1]:.0f} | {speed} |"
+            )
     lines += [
         "",
         "`OMP_NUM_THREADS=1 python benchmarks/manipulation.py --algo A --task T --seed S` per cell (one core each, "
-        f"two at a time); eval = deterministic policy, {EVAL_EPISODES} episodes on an env seeded 10000 + seed; "
-        "steps/s = training env steps per second of training (evaluations excluded).",
+        f"two at a time); eval = deterministic policy, {EVAL_EPISODES} episodes ({DMP_EVAL_EPISODES} for the DMP "
+        "cells) on an env seeded 10000 + seed; steps/s = training env steps per second of training (evaluations "
+        "excluded). dmp-creps / dmp-reps: contextual REPS / REPS over a Cartesian DMP started from one scripted "
+        "demonstration for the mean object placement (its own score is the curve's point at 0 steps).",
     ]
     (RESULTS / "manipulation.md").write_text("\n".join(lines) + "\n")
     try:

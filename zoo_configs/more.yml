@@ -35,3 +35,13 @@ ViaPointReaching-v0:
   model: diagonal
   ridge: null
   entropy_loss: 0.3
+# contextual MORE on the contextual via-point task (goal as context, quadratic features); library defaults
+# otherwise (the contextual surrogate has no diagonal form); benchmarks/contextual_via_point.py
+ContextualViaPointReaching-v0:
+  n_envs: 4
+  n_timesteps: !!float 3e6
+  policy: DMPPolicy
+  policy_kwargs: "dict(n_basis=3)"
+  sigma: 0.5
+  context: desired_goal
+  context_features: quadratic

@@ -22,3 +22,14 @@ FetchReachDense-v4:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: GoalErrorPolicy
+# the contextual via-point task: the goal (desired_goal) is the context, the mean M phi(c) over a 3-basis DMP per
+# joint with quadratic features (the joint goals are a nonlinear function of the Cartesian goal);
+# benchmarks/contextual_via_point.py
+ContextualViaPointReaching-v0:
+  n_envs: 4
+  n_timesteps: !!float 3e6
+  policy: DMPPolicy
+  policy_kwargs: "dict(n_basis=3)"
+  sigma: 0.5
+  context: desired_goal
+  context_features: quadratic
