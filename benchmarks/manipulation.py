@@ -4,7 +4,10 @@ OSC_POSE controller, horizon 500, control_freq 20, shaped reward (the defaults o
 Each cell (algorithm, task, seed) trains with the shipped ``zoo_configs/<algo>.yml`` entry (SB3's PPO: the same
 rollout settings as our TRPO entry, SB3's defaults otherwise) and stops every ``--chunk`` env steps to evaluate
 the deterministic (mean) policy for 5 episodes on a separately seeded env and to save a checkpoint. A cell that
-finds its checkpoint continues from it, so one 500k run (~1 h at ~7 ms per step) can be split across sessions.
+finds its checkpoint continues from it, so one 500k run (2.5-3 h on one core at robosuite's ~14.5 ms per step)
+can be split across sessions. The DMP cells (``dmp-creps``: REPS's zoo entry, contextual REPS over a Cartesian DMP
+started from a scripted demonstration; ``dmp-reps``: the same without the context) evaluate on 10 episodes and
+start their curve with the demonstration's own score.
 
     OMP_NUM_THREADS=1 python benchmarks/manipulation.py --algo trpo --task Lift --seed 0      # one cell
     OMP_NUM_THREADS=1 python benchmarks/manipulation.py --render                           # tables and curves
@@ -33,55 +36,9 @@ EVAL_EPISODES = 5
 #: the DMP cells evaluate on more episodes: their success rate over cube placements is the quantity of interest
 DMP_EVAL_EPISODES = 10
 
-#: the episodic cells' policy: a Cartesian DMP on ``robot0_eef_pos`` (observation 35:38) in OSC_POSE's 0.05 m
-#: delta units (the orientation held, actions 3-5 at zero), the gripper (action 6) an open-loop fourth degree of
-#: freedom starting open (-1); ``n_basis`` basis functions and a goal per degree of freedom
-DMP_KWARGS: dict[str, Any] = {
-    "position_indices": [35, 36, 37],
-    "action_indices": [0, 1, 2],
-    "tracking": "delta",
-    "action_scale": 0.05,
-    "open_loop_actions": [6],
-    "open_loop_start": -1.0,
-}
-#: per task: the basis functions per degree of freedom (Door's five phases need 10 to be reproduced), the
-#: context of the contextual cells (observation entries read at the episode's start: Lift's
-#: ``gripper_to_cube_pos``, 57:60; Door's ``door_to_eef_pos`` and ``handle_to_eef_pos``, 57:63, whose difference
-#: carries the door's rotation), and the one scripted demonstration each DMP cell starts from (fitted by
-#: ``DMPPolicy.fit``), made for the *mean* placement as keyframes ``(step, gripper offset from its start in m,
-#: gripper command)``, linearly interpolated. Lift: above the cube at its mean offset (0.11, 0, -0.18) m, down,
-#: close, lift 15 cm. Door: above the handle bar 9 cm from the handle's reference point at its mean offset
-#: (-0.04, -0.245, 0.06) m, down, close, press the lever 6 cm, pull 22 cm towards the robot. The search has to
-#: adapt the demonstration to where the object really is.
-DMP_TASKS: dict[str, dict[str, Any]] = {
-    "Lift": {
-        "n_basis": 4,
-        "context": [57, 58, 59],
-        "demo": [
-            (0, (0.0, 0.0, 0.0), -1.0),
-            (120, (0.11, 0.0, -0.10), -1.0),
-            (200, (0.11, 0.0, -0.185), -1.0),
-            (240, (0.11, 0.0, -0.185), 1.0),
-            (330, (0.11, 0.0, -0.03), 1.0),
-            (500, (0.11, 0.0, -0.03), 1.0),
-        ],
-    },
-    "Door": {
-        "n_basis": 10,
-        "context": [57, 58, 59, 60, 61, 62],
-        "demo": [
-            (0, (0.0, 0.0, 0.0), -1.0),
-            (100, (0.05, -0.245, 0.12), -1.0),
-            (160, (0.05, -0.245, 0.06), -1.0),
-            (200, (0.05, -0.245, 0.06), 1.0),
-            (260, (0.05, -0.245, 0.0), 1.0),
-            (420, (0.05, -0.025, -0.04), 1.0),
-            (500, (0.05, -0.025, -0.04), 1.0),
-        ],
-    },
-}
-#: the episodic cells: (algorithm class name, contextual?)
-DMP_CELLS = {"dmp-creps": ("REPS", True), "dmp-reps": ("REPS", False)}
+#: the DMP cells: algorithm (its zoo entry: a Cartesian DMP started from a scripted demonstration, searched with
+#: the object's offset as context) and whether the context is kept (dmp-reps: the same entry without it)
+DMP_CELLS = {"dmp-creps": ("reps", True), "dmp-reps": ("reps", False)}
 
 
 def env_id(task: str) -> str:
@@ -89,60 +46,20 @@ def env_id(task: str) -> str:
 
 
 def config(algo: str, task: str) -> dict[str, Any]:
-    """The hyperparameters of a cell: the shipped zoo entry (PPO: TRPO's rollout settings, SB3's defaults)."""
+    """The hyperparameters of a cell: the shipped zoo entry (PPO: TRPO's rollout settings, SB3's defaults; the
+    DMP cells: REPS's entry, without its context for dmp-reps)."""
     from sb3_policysearch import hub
 
-    name = "trpo" if algo == "ppo" else algo
+    name = "trpo" if algo == "ppo" else DMP_CELLS[algo][0] if algo in DMP_CELLS else algo
     entry = hub.read_plain_yaml(CONFIGS / f"{name}.yml")[env_id(task)]
     params = hub.sanitize_config(dict(entry), f"zoo_configs/{name}.yml")
+    if algo in DMP_CELLS and not DMP_CELLS[algo][1]:
+        params.pop("context")
     if algo == "ppo":
         keep = ("n_envs", "n_timesteps", "policy", "normalize", "n_steps", "gamma", "gae_lambda")
         params = {key: value for key, value in params.items() if key in keep}
         params["batch_size"] = 64  # SB3's PPO default
     return params
-
-
-def dmp_demo(task: str, horizon: int = 500) -> np.ndarray:
-    """The scripted demonstration of :data:`DMP_TASKS` as positions ``(horizon + 1, 4)`` relative to the start.
-
-    :param task: the task.
-    :param horizon: the episode length in steps.
-    :return: the demo (three gripper offsets, then the gripper command).
-    """
-    keys = DMP_TASKS[task]["demo"]
-    steps = np.arange(horizon + 1)
-    times = [k[0] for k in keys]
-    columns = [np.interp(steps, times, [k[1][i] for k in keys]) for i in range(3)]
-    columns.append(np.interp(steps, times, [k[2] for k in keys]))
-    return np.stack(columns, axis=1)
-
-
-def make_dmp_model(algo: str, task: str, seed: int) -> tuple[Any, Any]:
-    """A DMP cell's model (:data:`DMP_CELLS`): the DMP fitted to the task's demonstration, searched by REPS with
-    ``sigma`` 0.02 (m, and gripper units) around it, contextual over the object's offset or not.
-
-    :param algo: a key of :data:`DMP_CELLS`.
-    :param task: the task.
-    :param seed: the seed.
-    :return: the model and its env.
-    """
-    import gymnasium as gym
-    from stable_baselines3.common.env_util import make_vec_env
-
-    from sb3_policysearch import ALGORITHMS
-    from sb3_policysearch.policies import DMPPolicy
-
-    name, contextual = DMP_CELLS[algo]
-    probe = gym.make(env_id(task))
-    kwargs = {**DMP_KWARGS, "n_basis": DMP_TASKS[task]["n_basis"]}
-    policy = DMPPolicy(probe.observation_space, probe.action_space, horizon=500, **kwargs).fit(dmp_demo(task))
-    probe.close()
-    env = make_vec_env(env_id(task), n_envs=4, seed=seed)
-    extra: dict[str, Any] = {"context": DMP_TASKS[task]["context"]} if contextual else {}
-    model = ALGORITHMS[name.lower()](
-        DMPPolicy, env, init_policy=policy, sigma=0.02, population_size=24, seed=seed, verbose=0, **extra
-    )
-    return model, env
 
 
 def make_model(algo: str, task: str, seed: int, params: dict[str, Any]) -> tuple[Any, Any]:
@@ -161,7 +78,7 @@ def make_model(algo: str, task: str, seed: int, params: dict[str, Any]) -> tuple
     env = make_vec_env(env_id(task), n_envs=n_envs, seed=seed)
     if normalize:
         env = VecNormalize(env, **(normalize if isinstance(normalize, dict) else {}))
-    cls = PPO if algo == "ppo" else ALGORITHMS[algo]
+    cls = PPO if algo == "ppo" else ALGORITHMS[DMP_CELLS[algo][0] if algo in DMP_CELLS else algo]
     return cls(policy, env, seed=seed, verbose=0, **params), env
 
 
@@ -230,18 +147,9 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
     CELLS.mkdir(parents=True, exist_ok=True)
     stem = f"{algo}_{task}_s{seed}"
     record_path, model_path, stats_path = (CELLS / f"{stem}{ext}" for ext in (".json", ".zip", ".vecnorm.json"))
-    n_eval = EVAL_EPISODES
-    if algo in DMP_CELLS:
-        name, contextual = DMP_CELLS[algo]
-        kwargs = {**DMP_KWARGS, "n_basis": DMP_TASKS[task]["n_basis"]}
-        params: dict[str, Any] = {"algo": name, "policy": "DMPPolicy", "policy_kwargs": kwargs, "sigma": 0.02}
-        params.update(population_size=24, n_envs=4, demo=DMP_TASKS[task]["demo"])
-        params.update(context=DMP_TASKS[task]["context"] if contextual else None)
-        model, env = make_dmp_model(algo, task, seed)
-        n_eval = DMP_EVAL_EPISODES
-    else:
-        params = config(algo, task)
-        model, env = make_model(algo, task, seed, params)
+    n_eval = DMP_EVAL_EPISODES if algo in DMP_CELLS else EVAL_EPISODES
+    params = config(algo, task)
+    model, env = make_model(algo, task, seed, params)
     record: dict[str, Any] = {"algo": algo, "task": task, "seed": seed, "budget": steps, "config": params}
     record.update(evals=[], train_s=0.0, eval_steps=0)
     if algo in DMP_CELLS and not model_path.is_file():  # the demonstration's own score: the curve's start
@@ -251,7 +159,7 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
         print(f"{stem}: the demonstration, eval {mean:.1f} success {success:.2f}", flush=True)
     if model_path.is_file() and record_path.is_file():
         record = json.loads(record_path.read_text())
-        cls = PPO if algo == "ppo" else ALGORITHMS[DMP_CELLS[algo][0].lower() if algo in DMP_CELLS else algo]
+        cls = PPO if algo == "ppo" else ALGORITHMS[DMP_CELLS[algo][0] if algo in DMP_CELLS else algo]
         if model.get_vec_normalize_env() is not None:
             env = hub.load_vec_normalize(stats_path, env.venv, training=True)
         model = hub.load_checkpoint(model_path, algo=cls, env=env, seed=seed + len(record["evals"]))
@@ -356,7 +264,7 @@ def main() -> None:
     )
     parser.add_argument("--task", choices=list(PUBLISHED_SAC))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--steps", type=int, default=500_000)
+    parser.add_argument("--steps", type=int, default=None, help="env steps (default: the zoo entry's n_timesteps)")
     parser.add_argument("--chunk", type=int, default=50_000)
     parser.add_argument("--render", action="store_true", help="only rewrite the table and the plot")
     args = parser.parse_args()
@@ -364,7 +272,10 @@ def main() -> None:
         if args.algo is None or args.task is None:
             parser.error("--algo and --task are required (or --render)")
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        run_cell(args.algo, args.task, args.seed, args.steps, args.chunk)
+        steps = args.steps
+        if steps is None:
+            steps = 0 if args.algo == "zero" else int(float(config(args.algo, args.task)["n_timesteps"]))
+        run_cell(args.algo, args.task, args.seed, steps, args.chunk)
     render()
 
 

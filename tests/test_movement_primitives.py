@@ -223,7 +223,10 @@ def test_horizon_comes_from_the_env_and_observations_stay_raw():
     assert model.policy.horizon == 100 and model.policy_kwargs["horizon"] == 100  # the env's own horizon
     assert model.obs_normalizer is None
     env = make_vec_env("ViaPointReaching-v0", n_envs=1, env_kwargs=dict(horizon=40))
-    assert CMAES("ProMPPolicy", env, seed=0).policy.duration == 40
+    kwargs = {"n_basis": 4}
+    assert CMAES("ProMPPolicy", env, seed=0, policy_kwargs=kwargs).policy.duration == 40
+    assert kwargs == {"n_basis": 4}  # the caller's dict is left alone: it can build a model for another horizon
+    assert CMAES("ProMPPolicy", "ViaPointReaching-v0", policy_kwargs=kwargs).policy.duration == 100
     with pytest.raises(ValueError, match="normalized observations"):
         CMAES("DMPPolicy", "ViaPointReaching-v0", normalize_obs=True)
     with pytest.raises(ValueError, match="horizon"):  # an env that announces no episode length
@@ -456,3 +459,32 @@ def test_contextual_predict_moves_the_primitive_with_the_context():
         np.testing.assert_allclose(actions, expected, atol=1e-3)  # q_100 = y0 (= 0) + goal offset
         finals.append(actions[0])
     np.testing.assert_array_equal(finals[0], finals[1])  # the first env of either batch: the same context
+
+
+def test_keyframes_fit_the_interpolated_demo_and_refuse_bad_rows():
+    env = gym.make("ViaPointReaching-v0")
+    rows = [[0, 0, 0, 0, 0, 0], [40, 0.5, -0.2, 0.1, 0.0, 0.3], [100, 0.8, -0.4, 0.2, 0.1, 0.3]]
+    policy = DMPPolicy(env.observation_space, env.action_space, horizon=100, n_basis=20, keyframes=rows)
+    expected = DMPPolicy(env.observation_space, env.action_space, horizon=100, n_basis=20)
+    grid = np.arange(101)
+    demo = np.stack([np.interp(grid, [0, 40, 100], [r[1 + j] for r in rows]) for j in range(5)], axis=1)
+    expected.fit(demo)
+    np.testing.assert_array_equal(policy.weights.detach().numpy(), expected.weights.detach().numpy())
+    np.testing.assert_allclose(policy.goal.detach().numpy(), [0.8, -0.4, 0.2, 0.1, 0.3], rtol=1e-6)
+    # the primitive plays the keyframes: within 5% of the demo's range at every step
+    start = np.full(5, 0.3)
+    path = policy.trajectory(start) - start
+    assert np.max(np.abs(path - demo)) < 0.05 * np.ptp(demo)
+    assert policy._get_constructor_parameters()["keyframes"] == [[float(v) for v in r] for r in rows]
+    for bad, match in [
+        ([[0, 0, 0]], "one offset per degree of freedom"),
+        ([[1, 0, 0, 0, 0, 0]], "must start at 0"),
+        ([[0, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 1]], "increase strictly"),
+        ([[0, 0, 0, 0, 0, 0], [101, 1, 1, 1, 1, 1]], r"end by the duration \(100\)"),
+        ([[0, 0, 0, 0, 0, float("nan")]], "NaN or inf"),
+        ("abc", "one offset per degree of freedom"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            DMPPolicy(env.observation_space, env.action_space, horizon=100, keyframes=bad)
+    with pytest.raises(ValueError, match="duration of at most 1,000,000"):
+        DMPPolicy(env.observation_space, env.action_space, horizon=2_000_000, keyframes=[[0, 0, 0, 0, 0, 0]])

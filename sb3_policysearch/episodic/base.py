@@ -363,7 +363,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                     f"{self.policy_class.__name__} needs the episode length: the env has no time limit, so pass "
                     "policy_kwargs=dict(horizon=...) or max_episode_steps=..."
                 )
-            self.policy_kwargs["horizon"] = int(horizon)
+            self.policy_kwargs = {**self.policy_kwargs, "horizon": int(horizon)}  # (not the caller's dict)
         try:
             self.policy = self.policy_class(
                 self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs

@@ -35,6 +35,8 @@ from sb3_policysearch.policies.time_indexed import Params, check_number
 __all__ = ["DMPPolicy"]
 
 FORCING_SCALES = ("none", "goal")
+#: the longest primitive (in steps) that ``keyframes`` are sampled for (the demo is ``duration + 1`` rows)
+MAX_KEYFRAME_DURATION = 1_000_000
 
 
 class DMPPolicy(MovementPrimitivePolicy):
@@ -50,6 +52,12 @@ class DMPPolicy(MovementPrimitivePolicy):
     :param alpha_x: the canonical system's decay (the phase is ``exp(-alpha_x)`` at the movement's end).
     :param learn_goal: search the goal offsets too (else they stay as :meth:`fit` or zero set them).
     :param forcing_scale: ``"none"`` or ``"goal"`` (see the module docstring).
+    :param keyframes: a demonstration to start from, as rows ``[step, offset_1, ..., offset_n_dof]``: each degree
+        of freedom's offset from its value at the episode's start (the tracked positions from where the episode
+        starts, the open-loop entries from ``open_loop_start``) at that step, linearly interpolated between rows
+        and held after the last; the first row is step 0, steps increase and end by ``duration``. The weights and
+        goal are fitted to it (:meth:`fit`) when the policy is built: a scripted demonstration that a zoo entry
+        can hold (e.g. ``[[0, 0, 0, 0, 0], [120, 0.11, 0, -0.1, 0], [240, 0.11, 0, -0.185, 2], ...]``).
     :param kwargs: the degrees of freedom and the tracking law (:class:`MovementPrimitivePolicy`).
     """
 
@@ -64,6 +72,7 @@ class DMPPolicy(MovementPrimitivePolicy):
         alpha_x: float = 4.0,
         learn_goal: bool = True,
         forcing_scale: str = "none",
+        keyframes: list[list[float]] | None = None,
         **kwargs: Any,
     ):
         super().__init__(observation_space, action_space, lr_schedule, horizon=horizon, n_basis=n_basis, **kwargs)
@@ -99,6 +108,43 @@ class DMPPolicy(MovementPrimitivePolicy):
         self._kwargs.update(
             alpha_z=self.alpha_z, alpha_x=self.alpha_x, learn_goal=self.learn_goal, forcing_scale=forcing_scale
         )
+        if keyframes is not None:
+            demo = self.keyframe_demo(keyframes)
+            self._kwargs["keyframes"] = [[float(v) for v in row] for row in np.asarray(keyframes, dtype=np.float64)]
+            self.fit(demo)
+
+    def keyframe_demo(self, keyframes: Any) -> np.ndarray:
+        """The demonstration that ``keyframes`` describe (see the class docstring), at the env steps.
+
+        :param keyframes: rows ``[step, offset_1, ..., offset_n_dof]``.
+        :return: positions ``(duration + 1, n_dof)`` relative to the start.
+        :raises ValueError: for rows of the wrong length, non-finite values, or steps that do not start at 0,
+            increase strictly and end by ``duration``.
+        """
+        try:
+            rows = np.asarray(keyframes, dtype=np.float64)
+        except (TypeError, ValueError):
+            rows = np.zeros((0, 0))
+        if rows.ndim != 2 or rows.shape[1] != 1 + self.n_dof or rows.shape[0] < 1 or rows.shape[0] > 10_000:
+            raise ValueError(
+                f"keyframes must be 1 to 10000 rows [step, one offset per degree of freedom ({self.n_dof}: the "
+                f"tracked positions, then the open-loop entries)], got {str(keyframes)[:80]}"
+            )
+        if self.duration > MAX_KEYFRAME_DURATION:
+            raise ValueError(
+                f"keyframes are sampled at every step: they take a duration of at most {MAX_KEYFRAME_DURATION:,} "
+                f"steps, this primitive's is {self.duration:,} (fit() a demo sampled more coarsely instead)"
+            )
+        steps = rows[:, 0]
+        if not np.all(np.isfinite(rows)):
+            raise ValueError("keyframes contain NaN or inf")
+        if steps[0] != 0 or np.any(np.diff(steps) <= 0) or steps[-1] > self.duration:
+            raise ValueError(
+                f"keyframe steps must start at 0, increase strictly and end by the duration ({self.duration}), got "
+                f"{steps.tolist()[:20]}"
+            )
+        grid = np.arange(self.duration + 1)
+        return np.stack([np.interp(grid, steps, rows[:, 1 + j]) for j in range(self.n_dof)], axis=1)
 
     # ------------------------------------------------------------------ the primitive
     def _goal(self, params: Params) -> np.ndarray:
