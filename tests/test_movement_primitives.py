@@ -410,6 +410,9 @@ def test_promp_condition_checks_its_inputs():
         ("alpha_z", 1e308, "alpha_z"),
         ("position_indices", [0.7, 1.2], "integer indices"),
         ("learn_goal", "False", "learn_goal"),
+        ("keyframes", [[0, 0, 0, 0, 0, 0]] * 20_000, "1 to 10000 rows"),
+        ("keyframes", [[0, "os.system", 0, 0, 0, 0]], "one offset per degree of freedom"),
+        ("keyframes", [[0, 0, 0, 0, 0, 0], [10**12, 1, 1, 1, 1, 1]], "end by the duration"),
     ],
 )
 def test_crafted_primitive_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match):
@@ -486,5 +489,7 @@ def test_keyframes_fit_the_interpolated_demo_and_refuse_bad_rows():
     ]:
         with pytest.raises(ValueError, match=match):
             DMPPolicy(env.observation_space, env.action_space, horizon=100, keyframes=bad)
-    with pytest.raises(ValueError, match="duration of at most 1,000,000"):
-        DMPPolicy(env.observation_space, env.action_space, horizon=2_000_000, keyframes=[[0, 0, 0, 0, 0, 0]])
+    # a long primitive is fitted to a demo sampled at 2,001 points (bounded memory), to the same goal
+    long = DMPPolicy(env.observation_space, env.action_space, horizon=10**9, keyframes=[[0, 0, 0, 0, 0, 0], rows[-1]])
+    assert long.keyframe_demo([[0, 0, 0, 0, 0, 0], rows[-1]]).shape == (2001, 5)
+    np.testing.assert_allclose(long.goal.detach().numpy(), rows[-1][1:], rtol=1e-6)

@@ -35,8 +35,9 @@ from sb3_policysearch.policies.time_indexed import Params, check_number
 __all__ = ["DMPPolicy"]
 
 FORCING_SCALES = ("none", "goal")
-#: the longest primitive (in steps) that ``keyframes`` are sampled for (the demo is ``duration + 1`` rows)
-MAX_KEYFRAME_DURATION = 1_000_000
+#: ``keyframes`` are sampled at every step up to this many steps, at this many equally spaced points beyond (the
+#: memory of the fit stays bounded whatever the duration)
+MAX_KEYFRAME_SAMPLES = 2000
 
 
 class DMPPolicy(MovementPrimitivePolicy):
@@ -117,7 +118,8 @@ class DMPPolicy(MovementPrimitivePolicy):
         """The demonstration that ``keyframes`` describe (see the class docstring), at the env steps.
 
         :param keyframes: rows ``[step, offset_1, ..., offset_n_dof]``.
-        :return: positions ``(duration + 1, n_dof)`` relative to the start.
+        :return: positions relative to the start, ``(duration + 1, n_dof)`` at the env steps (at
+            :data:`MAX_KEYFRAME_SAMPLES` + 1 equally spaced points for a longer primitive).
         :raises ValueError: for rows of the wrong length, non-finite values, or steps that do not start at 0,
             increase strictly and end by ``duration``.
         """
@@ -130,11 +132,6 @@ class DMPPolicy(MovementPrimitivePolicy):
                 f"keyframes must be 1 to 10000 rows [step, one offset per degree of freedom ({self.n_dof}: the "
                 f"tracked positions, then the open-loop entries)], got {str(keyframes)[:80]}"
             )
-        if self.duration > MAX_KEYFRAME_DURATION:
-            raise ValueError(
-                f"keyframes are sampled at every step: they take a duration of at most {MAX_KEYFRAME_DURATION:,} "
-                f"steps, this primitive's is {self.duration:,} (fit() a demo sampled more coarsely instead)"
-            )
         steps = rows[:, 0]
         if not np.all(np.isfinite(rows)):
             raise ValueError("keyframes contain NaN or inf")
@@ -143,7 +140,7 @@ class DMPPolicy(MovementPrimitivePolicy):
                 f"keyframe steps must start at 0, increase strictly and end by the duration ({self.duration}), got "
                 f"{steps.tolist()[:20]}"
             )
-        grid = np.arange(self.duration + 1)
+        grid = np.linspace(0.0, self.duration, min(self.duration, MAX_KEYFRAME_SAMPLES) + 1)
         return np.stack([np.interp(grid, steps, rows[:, 1 + j]) for j in range(self.n_dof)], axis=1)
 
     # ------------------------------------------------------------------ the primitive
