@@ -31,24 +31,27 @@ import numpy as np
 RESULTS = Path(__file__).parent / "results"
 ENV_ID = "ContextualViaPointReaching-v0"
 N_TEST = 50
-#: label -> (algorithm, whether it reads the context)
-CONFIGS: dict[str, tuple[str, bool]] = {
-    "contextual REPS": ("REPS", True),
-    "contextual MORE": ("MORE", True),
-    "REPS without context": ("REPS", False),
-    "MORE without context": ("MORE", False),
+#: label -> (algorithm, whether it reads the context, the zoo entry it takes); the rows without context take the
+#: contextual entry less its context, and MORE also its tuned entry for the fixed task (a diagonal model with a
+#: cross-validated ridge: its default full model fails there)
+CONFIGS: dict[str, tuple[str, bool, str]] = {
+    "contextual REPS": ("REPS", True, ENV_ID),
+    "contextual MORE": ("MORE", True, ENV_ID),
+    "REPS without context": ("REPS", False, ENV_ID),
+    "MORE without context": ("MORE", False, ENV_ID),
+    "MORE without context, the fixed task's entry": ("MORE", False, "ViaPointReaching-v0"),
 }
 
 
-def zoo_entry(algo: str) -> dict[str, Any]:
-    """The shipped hyperparameters of ``algo`` on the contextual via-point task (``policy_kwargs`` parsed)."""
+def zoo_entry(algo: str, env_id: str = ENV_ID) -> dict[str, Any]:
+    """The shipped hyperparameters of ``algo`` on ``env_id`` (``policy_kwargs`` parsed)."""
     import yaml
 
     from sb3_policysearch.hub import _literal_dict
 
     path = Path(__file__).parent.parent / "zoo_configs" / f"{algo.lower()}.yml"
-    entry = dict(yaml.safe_load(path.read_text())[ENV_ID])
-    entry["policy_kwargs"] = _literal_dict(entry["policy_kwargs"], f"{path.name}: {ENV_ID}: policy_kwargs")
+    entry = dict(yaml.safe_load(path.read_text())[env_id])
+    entry["policy_kwargs"] = _literal_dict(entry["policy_kwargs"], f"{path.name}: {env_id}: policy_kwargs")
     return entry
 
 
@@ -77,12 +80,12 @@ def run(job: tuple[str, int, int]) -> dict[str, Any]:
     import sb3_policysearch
 
     label, seed, budget = job
-    algo, contextual = CONFIGS[label]
-    entry = zoo_entry(algo)
+    algo, contextual, entry_id = CONFIGS[label]
+    entry = zoo_entry(algo, entry_id)
     kwargs = {k: v for k, v in entry.items() if k not in ("policy", "n_timesteps", "n_envs")}
     if not contextual:
-        kwargs.pop("context")
-        kwargs.pop("context_features")
+        kwargs.pop("context", None)
+        kwargs.pop("context_features", None)
     env = make_vec_env(ENV_ID, n_envs=int(entry["n_envs"]), seed=seed)
     model = getattr(sb3_policysearch, algo)(entry["policy"], env, seed=seed, **kwargs)
     test_env = gym.make(ENV_ID)
@@ -126,7 +129,8 @@ def render(results: list[dict[str, Any]], budget: int) -> None:
     lines += [
         "",
         f"Budget {budget:,} episodes per run (the zoo entries' n_timesteps); the shipped zoo_configs entries "
-        "(`reps.yml`, `more.yml`), without `context` for the rows without context. "
+        "(`reps.yml`, `more.yml`), without `context` for the rows without context (the last row: MORE's entry "
+        "for the fixed `ViaPointReaching-v0`, a diagonal model with a cross-validated ridge). "
         "`OMP_NUM_THREADS=1 python benchmarks/contextual_via_point.py`.",
     ]
     RESULTS.mkdir(exist_ok=True)

@@ -239,6 +239,10 @@ def render() -> None:
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), squeeze=False)
     for col, task in enumerate(PUBLISHED_SAC):
         for record in (r for r in records if r["task"] == task and r["evals"]):
+            if record["algo"] == "zero":  # the do-nothing floor, a line across
+                zero = record["evals"][0]
+                axes[0][col].axhline(zero["return"], color="grey", ls=":", lw=1, label="do nothing")
+                continue
             x = [e["steps"] for e in record["evals"]]
             label = f"{record['algo']} s{record['seed']}"
             axes[0][col].plot(x, [e["return"] for e in record["evals"]], label=label)

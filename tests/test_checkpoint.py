@@ -269,7 +269,12 @@ def test_types_are_kept_or_refused_never_converted():
 
 @pytest.mark.parametrize(
     ("context", "message"),
-    [([10**9], r"must be indices in \[0, 3\)"), ({"a": 1}, "non-empty list of indices"), ("os.system", "not a key")],
+    [
+        ([10**9], r"must be indices in \[0, 3\)"),
+        ({"a": 1}, "non-empty list of indices"),
+        ("os.system", "not a key"),
+        ({"__t__": "class", "name": "torch.nn.modules.container:ParameterList"}, "not a class"),
+    ],
 )
 def test_crafted_context_entries_are_refused_at_load(tmp_path, context, message):
     env = make_vec_env("Pendulum-v1", n_envs=2)

@@ -443,8 +443,12 @@ def test_index_contexts_read_entries_of_a_flat_observation_and_save_as_plain_dat
         ([4], r"must be indices in \[0, 4\)"),
         ([True], "non-empty list of indices"),
         (2.0, "non-empty list of indices"),
+        ([2**63], "entries >= 0"),
+        ([-1], "entries >= 0"),
+        (th.nn.Identity, "not a class"),
     ]:
         with pytest.raises(ValueError, match=match):
             REPS("LinearPolicy", env, context=bad)
     with pytest.raises(ValueError, match="indexes a flat Box observation"):
         REPS("GoalErrorPolicy", fetch_env(1), context=[0])
+    np.testing.assert_array_equal(model.contexts_of(obs[0]), obs[:1, [1, 3]])  # one observation: a batch of one

@@ -1,5 +1,7 @@
 """Movement primitives (DMP, ProMP), the time-index mechanism they share, and the via-point task."""
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_policysearch  # noqa: F401  (registers the envs)
-from sb3_policysearch import CMAES, MORE
+from sb3_policysearch import CMAES, MORE, REPS
 from sb3_policysearch.envs.via_point import ViaPointReachingEnv
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
 from sb3_policysearch.policies import DMPPolicy, ProMPPolicy
@@ -486,10 +488,46 @@ def test_keyframes_fit_the_interpolated_demo_and_refuse_bad_rows():
         ([[0, 0, 0, 0, 0, 0], [101, 1, 1, 1, 1, 1]], r"end by the duration \(100\)"),
         ([[0, 0, 0, 0, 0, float("nan")]], "NaN or inf"),
         ("abc", "one offset per degree of freedom"),
+        ([[0, 0.5, 0, 0, 0, 0], [50, 0.5, 0, 0, 0, 0]], "first keyframe is the start"),
     ]:
         with pytest.raises(ValueError, match=match):
             DMPPolicy(env.observation_space, env.action_space, horizon=100, keyframes=bad)
+    with pytest.raises(ValueError, match="at least 2 steps"):
+        DMPPolicy(env.observation_space, env.action_space, horizon=1, keyframes=[[0, 0, 0, 0, 0, 0]])
+    with pytest.raises(ValueError, match="init_policy gives the primitive's weights"):
+        CMAES("DMPPolicy", "ViaPointReaching-v0", init_policy=policy, policy_kwargs=dict(keyframes=rows))
+    wide = spaces.Box(-1, 1, (2000,), np.float32)
+    with pytest.raises(ValueError, match="more than 1,000,000 weights"):
+        DMPPolicy(wide, wide, horizon=100, n_basis=1000, tracking="delta")
     # a long primitive is fitted to a demo sampled at 2,001 points (bounded memory), to the same goal
     long = DMPPolicy(env.observation_space, env.action_space, horizon=10**9, keyframes=[[0, 0, 0, 0, 0, 0], rows[-1]])
     assert long.keyframe_demo([[0, 0, 0, 0, 0, 0], rows[-1]]).shape == (2001, 5)
     np.testing.assert_allclose(long.goal.detach().numpy(), rows[-1][1:], rtol=1e-6)
+
+
+def test_predict_holds_each_episodes_first_context_as_training_does():
+    env = make_vec_env("ViaPointReaching-v0", n_envs=2, seed=0)
+    model = REPS("DMPPolicy", env, context=[0, 1], population_size=8, policy_kwargs=dict(n_basis=3))
+    model.search.dist.gain[:] = np.random.default_rng(0).normal(scale=0.3, size=model.search.dist.gain.shape)
+    obs = env.reset()
+    first = model.contexts_of(obs)  # the joint angles 0 and 1: they change as the arm moves
+    reference = [copy.deepcopy(model.policy) for _ in range(2)]
+    for k in range(2):
+        model.actor.set_vector(model.search.mean_for(first[k : k + 1])[0])
+        reference[k].load_state_dict(model.policy.state_dict())
+    state, starts, ref_states = None, np.ones(2, dtype=bool), [None, None]
+    for step in range(100):
+        actions, state = model.predict(obs, state=state, episode_start=starts)
+        for k in range(2):
+            expected, ref_states[k] = reference[k].predict(obs[k : k + 1], ref_states[k], np.array([step == 0]))
+            np.testing.assert_allclose(actions[k], expected[0], atol=1e-6)
+        np.testing.assert_array_equal(state[1], first)  # held, not re-read
+        obs, _, dones, _ = env.step(actions)
+        starts = dones
+    assert dones.all()  # both episodes ended together: the next call reads the new episodes' contexts
+    _, state = model.predict(obs, state=state, episode_start=dones)
+    np.testing.assert_array_equal(state[1], model.contexts_of(obs))
+    with pytest.raises(ValueError, match="held contexts have shape"):
+        model.predict(obs, state=(state[0], np.zeros((2, 5))), episode_start=np.zeros(2, dtype=bool))
+    with pytest.raises(ValueError, match="state must be the tuple"):
+        model.predict(obs, state=(state[0],), episode_start=np.zeros(2, dtype=bool))

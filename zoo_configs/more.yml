@@ -36,7 +36,7 @@ ViaPointReaching-v0:
   ridge: null
   entropy_loss: 0.3
 # contextual MORE on the contextual via-point task (goal as context, quadratic features); library defaults
-# otherwise (the contextual surrogate has no diagonal form); benchmarks/contextual_via_point.py
+# otherwise (its full model works here: 0.96-1.00 success at 30k episodes); benchmarks/contextual_via_point.py
 ContextualViaPointReaching-v0:
   n_envs: 4
   n_timesteps: !!float 3e6

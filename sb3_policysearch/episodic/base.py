@@ -38,7 +38,7 @@ from stable_baselines3.common.policies import (
     MultiInputActorCriticPolicy,
 )
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.utils import is_vectorized_observation, safe_mean
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.vec_check_nan import VecCheckNan
 
@@ -49,7 +49,14 @@ from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.common.vec_env import OBSERVATION_TRANSFORMS
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
-from sb3_policysearch.episodic.contexts import CONTEXT_FEATURES, Context, ContextSpec, check_context, predict_contextual
+from sb3_policysearch.episodic.contexts import (
+    CONTEXT_FEATURES,
+    Context,
+    ContextSpec,
+    batch_of_one,
+    check_context,
+    predict_contextual,
+)
 from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError
 from sb3_policysearch.episodic.hyperparameters import (
     apply_schedules,
@@ -247,6 +254,11 @@ class EpisodicAlgorithm(BaseAlgorithm):
             init_policy = init_policy.policy
         self._init_policy_state: dict[str, th.Tensor] | None = None
         if init_policy is not None:
+            if "keyframes" in (policy_kwargs or {}):
+                raise ValueError(
+                    "init_policy gives the primitive's weights, which keyframes would set too: pass one of them "
+                    "(keyframes in a fresh policy_kwargs, or an init_policy fitted to them)"
+                )
             policy = type(init_policy)
             ctor = init_policy._get_constructor_parameters()
             for key in ("observation_space", "action_space", "lr_schedule"):
@@ -449,10 +461,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """The contexts of a batch of (raw) observations.
 
         :param observation: a batch of observations (array or dict of arrays).
-        :return: contexts ``(n, k)``.
+        :return: contexts ``(n, k)`` (``(1, k)`` for a single observation).
         """
         spec = self._context_spec()
         assert spec is not None, "contexts_of needs context=..."
+        if not is_vectorized_observation(observation, self.observation_space):
+            observation = batch_of_one(observation)
         return spec.contexts_of(observation)
 
     def _context_free_mean(self) -> bool:
@@ -562,11 +576,12 @@ class EpisodicAlgorithm(BaseAlgorithm):
         """Act with the mean of the search distribution (the actor is deterministic).
 
         :param observation: observation(s).
-        :param state: a time-indexed policy's state (``DMPPolicy``, ``ProMPPolicy``): what the last call
-            returned, or None to start every episode (SB3's recurrent contract); unused by other policies.
-        :param episode_start: per env, whether its episode starts with this observation (time-indexed policies).
+        :param state: what the last call returned, or None to start every episode (SB3's recurrent contract): a
+            time-indexed policy's state (``DMPPolicy``, ``ProMPPolicy``) and, with ``context=...``, the context
+            each episode started with (held, as in training); unused otherwise.
+        :param episode_start: per env, whether its episode starts with this observation.
         :param deterministic: ignored: episodic policies act deterministically.
-        :return: the action(s) and the state (``None`` for policies without one).
+        :return: the action(s) and the state (``None`` for a policy without one and no context).
         """
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
             raise ValueError(
@@ -582,7 +597,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
 
     def _predict_contextual(
         self, observation: Any, state: tuple[np.ndarray, ...] | None, episode_start: np.ndarray | None
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         spec = self._context_spec()
         assert spec is not None
         return predict_contextual(

@@ -28,6 +28,11 @@ __all__ = ["CONTEXT_FEATURES", "Context", "ContextSpec", "batch_of_one", "check_
 #: the accepted values of ``context_features``
 CONTEXT_FEATURES = ("auto", "linear", "quadratic", "constant")
 
+#: the largest context dimension (and, with quadratic features, the largest one those take: ``k (k + 1) / 2``
+#: features each)
+MAX_CONTEXT_DIM = 1000
+MAX_QUADRATIC_CONTEXT_DIM = 100
+
 #: what ``context=...`` takes: a Dict key, indices of a flat Box observation, or a function of the observations
 Context = str | list[int] | Callable[[Any], np.ndarray]
 
@@ -38,14 +43,19 @@ def check_context(context: Any) -> Context:
     :param context: a Dict key, a sequence of indices into a flat Box observation, or a function from a batch of
         observations to contexts ``(n, k)``.
     :return: the context.
-    :raises ValueError: for anything else (an empty or non-integer index list, a number, ...).
+    :raises ValueError: for anything else (an empty or non-integer index list, a number, a class, ...).
     """
+    if isinstance(context, type):  # (a checkpoint can name classes; a context is never one to call)
+        raise ValueError(f"context must be a function of the observations, not a class ({context.__name__})")
     if isinstance(context, str) or callable(context):
         return context
     if isinstance(context, (list, tuple)) and context:
         if all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in context):
             if len(set(context)) != len(context):
-                raise ValueError(f"context indices must be distinct, got {list(context)}")
+                raise ValueError(f"context indices must be distinct, got {str(list(context))[:80]}")
+            if not all(0 <= i < 2**31 for i in context):
+                shown = str(list(context))[:80]
+                raise ValueError(f"context indices must be entries >= 0 of the observation, got {shown}")
             return [int(i) for i in context]
     raise ValueError(
         f"context must be a Dict observation key (e.g. 'desired_goal'), a non-empty list of indices into a flat "
@@ -152,15 +162,24 @@ class ContextSpec:
         """
         space = self.observation_space
         if self._entries is not None:
-            return self._entries.size
+            return self._check_dim(self._entries.size)
         if isinstance(self.context, str):
             if not isinstance(space, spaces.Dict) or self.context not in space.spaces:
                 raise ValueError(
                     f"context={self.context!r} is not a key of the observation space {space}: "
                     "use one of its Dict keys or a function of the observations"
                 )
-            return int(np.prod(space.spaces[self.context].shape or (1,)))
-        return int(self.contexts_of(batch_of_one(space.sample())).shape[1])
+            return self._check_dim(int(np.prod(space.spaces[self.context].shape or (1,))))
+        return self._check_dim(int(self.contexts_of(batch_of_one(space.sample())).shape[1]))
+
+    def _check_dim(self, k: int) -> int:
+        limit = MAX_QUADRATIC_CONTEXT_DIM if self.features == "quadratic" else MAX_CONTEXT_DIM
+        if k > limit and not self.context_free_mean():
+            raise ValueError(
+                f"the context has {k} entries: at most {limit} with context_features={self.features!r} (pick the "
+                "entries that vary between episodes)"
+            )
+        return k
 
     def n_features(self) -> int:
         """The length of the mean's features ``phi(c)``: 1 with a context-free mean, ``1 + k`` for linear ones,
@@ -211,8 +230,14 @@ def predict_contextual(
     normalizer: ObsNormalizer | None,
     state: tuple[np.ndarray, ...] | None = None,
     episode_start: np.ndarray | None = None,
-) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-    """Act with the contextual search mean ``M phi(c)`` for the context ``c`` of each observation.
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """Act with the contextual search mean ``M phi(c)`` for the context ``c`` of each observation's episode.
+
+    As in training, the context is the one of the episode's *first* observation: it is read when an episode
+    starts (``episode_start``, or no ``state``) and held in the returned state until the next start, so an
+    index context that changes within the episode (an object's offset from the gripper) does not move the
+    parameters mid-episode. ``evaluate_policy``, ``EvalCallback`` and ``enjoy`` pass the state back (SB3's
+    recurrent contract); a caller that passes no state gets the context of every observation it gives.
 
     :param spec: the context choices.
     :param observation: one observation or a batch.
@@ -221,9 +246,11 @@ def predict_contextual(
     :param actors: batched actors by batch size (a cache, filled here).
     :param contextual_search: the contextual optimizer (its ``mean_for(contexts)``).
     :param normalizer: the observation normaliser, or None.
-    :param state: a time-indexed policy's state from the last call (SB3's recurrent contract), or None.
+    :param state: the state the last call returned (the held contexts last; before them a time-indexed
+        policy's rows), or None.
     :param episode_start: per observation, whether its episode starts with it.
-    :return: the action(s), one per observation, and the state (None for policies without one).
+    :return: the action(s), one per observation, and the state.
+    :raises ValueError: for a state that is not the one this model returned.
     """
     vectorized = is_vectorized_observation(observation, observation_space)
     if not vectorized:
@@ -232,12 +259,29 @@ def predict_contextual(
     batched = actors.get(n)
     if batched is None:
         batched = actors[n] = BatchedActor(actor, n)
-    batched.set_all(contextual_search.mean_for(spec.contexts_of(observation)))
+    contexts = spec.contexts_of(observation)
+    n_state = 2 if batched.stateful is not None else 1
+    if state is not None:
+        if not isinstance(state, tuple) or len(state) != n_state:
+            raise ValueError(
+                f"state must be the tuple this model's predict returned ({n_state} arrays), got "
+                f"{type(state).__name__}: pass state=None at the start of the episodes"
+            )
+        held = np.array(state[-1], dtype=np.float64)
+        if held.shape != contexts.shape or not np.all(np.isfinite(held)):
+            raise ValueError(
+                f"the state's held contexts have shape {held.shape}, the observations' {contexts.shape} (or are "
+                "not finite): pass the state predict returned for these observations, or state=None"
+            )
+        starts = np.ones(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+        starts = np.broadcast_to(starts.reshape(-1), (n,))
+        held[starts] = contexts[starts]
+        contexts = held
+    batched.set_all(contextual_search.mean_for(contexts))
     policy_obs = observation if normalizer is None else normalizer.normalize(observation)
-    new_state: tuple[np.ndarray, ...] | None = None
     if batched.stateful is not None:
         actions, rows = batched.act_with_state(policy_obs, None if state is None else state[0], episode_start)
-        new_state = (rows,)
+        new_state: tuple[np.ndarray, ...] = (rows, contexts)
     else:
-        actions = batched.act(policy_obs)
+        actions, new_state = batched.act(policy_obs), (contexts,)
     return (actions if vectorized else actions[0]), new_state

@@ -35,9 +35,10 @@ from sb3_policysearch.policies.time_indexed import Params, check_number
 __all__ = ["DMPPolicy"]
 
 FORCING_SCALES = ("none", "goal")
-#: ``keyframes`` are sampled at every step up to this many steps, at this many equally spaced points beyond (the
-#: memory of the fit stays bounded whatever the duration)
+#: ``keyframes`` are sampled at every step up to this many steps, at this many equally spaced points beyond
 MAX_KEYFRAME_SAMPLES = 2000
+#: and at fewer when the fit's arrays (samples x (n_basis + 4 n_dof)) would exceed this many elements
+MAX_FIT_ELEMENTS = 10_000_000
 
 
 class DMPPolicy(MovementPrimitivePolicy):
@@ -56,7 +57,8 @@ class DMPPolicy(MovementPrimitivePolicy):
     :param keyframes: a demonstration to start from, as rows ``[step, offset_1, ..., offset_n_dof]``: each degree
         of freedom's offset from its value at the episode's start (the tracked positions from where the episode
         starts, the open-loop entries from ``open_loop_start``) at that step, linearly interpolated between rows
-        and held after the last; the first row is step 0, steps increase and end by ``duration``. The weights and
+        and held after the last; the first row is step 0 with zero offsets, steps increase and end by ``duration``
+        (at least 2). The weights and
         goal are fitted to it (:meth:`fit`) when the policy is built: a scripted demonstration that a zoo entry
         can hold (e.g. ``[[0, 0, 0, 0, 0], [120, 0.11, 0, -0.1, 0], [240, 0.11, 0, -0.185, 2], ...]``).
     :param kwargs: the degrees of freedom and the tracking law (:class:`MovementPrimitivePolicy`).
@@ -120,12 +122,12 @@ class DMPPolicy(MovementPrimitivePolicy):
         :param keyframes: rows ``[step, offset_1, ..., offset_n_dof]``.
         :return: positions relative to the start, ``(duration + 1, n_dof)`` at the env steps (at
             :data:`MAX_KEYFRAME_SAMPLES` + 1 equally spaced points for a longer primitive).
-        :raises ValueError: for rows of the wrong length, non-finite values, or steps that do not start at 0,
-            increase strictly and end by ``duration``.
+        :raises ValueError: for rows of the wrong length, non-finite values, a first row that is not step 0 with
+            zero offsets, or steps that do not increase strictly and end by ``duration``.
         """
         try:
             rows = np.asarray(keyframes, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             rows = np.zeros((0, 0))
         if rows.ndim != 2 or rows.shape[1] != 1 + self.n_dof or rows.shape[0] < 1 or rows.shape[0] > 10_000:
             raise ValueError(
@@ -135,12 +137,25 @@ class DMPPolicy(MovementPrimitivePolicy):
         steps = rows[:, 0]
         if not np.all(np.isfinite(rows)):
             raise ValueError("keyframes contain NaN or inf")
+        if self.duration < 2:
+            raise ValueError(f"keyframes need a primitive of at least 2 steps, this one's duration is {self.duration}")
         if steps[0] != 0 or np.any(np.diff(steps) <= 0) or steps[-1] > self.duration:
             raise ValueError(
                 f"keyframe steps must start at 0, increase strictly and end by the duration ({self.duration}), got "
                 f"{steps.tolist()[:20]}"
             )
-        grid = np.linspace(0.0, self.duration, min(self.duration, MAX_KEYFRAME_SAMPLES) + 1)
+        if np.any(rows[0, 1:] != 0):
+            raise ValueError(
+                f"the first keyframe is the start: its offsets must be 0 (the primitive starts where the episode "
+                f"does), got {rows[0, 1:].tolist()[:20]}"
+            )
+        samples = min(self.duration, MAX_KEYFRAME_SAMPLES, MAX_FIT_ELEMENTS // (self.n_basis + 4 * self.n_dof))
+        if samples < 2:
+            raise ValueError(
+                f"keyframes: fitting {self.n_dof} degrees of freedom x {self.n_basis} basis functions would take "
+                f"more than {MAX_FIT_ELEMENTS:,} elements per sample: track fewer entries or use fewer basis functions"
+            )
+        grid = np.linspace(0.0, self.duration, samples + 1)
         return np.stack([np.interp(grid, steps, rows[:, 1 + j]) for j in range(self.n_dof)], axis=1)
 
     # ------------------------------------------------------------------ the primitive

@@ -42,6 +42,9 @@ __all__ = ["MAX_BASIS", "TRACKING_LAWS", "MovementPrimitivePolicy", "normalized_
 TRACKING_LAWS = ("position", "delta", "pd")
 #: the most basis functions per degree of freedom (a bound checked before anything is allocated)
 MAX_BASIS = 10_000
+#: the most searched weights a primitive may have (``n_dof * n_basis``): bounds what a checkpoint's spaces and
+#: ``n_basis`` can make it allocate
+MAX_WEIGHTS = 1_000_000
 
 
 def normalized_rbf(phase: np.ndarray, centers: np.ndarray, widths: np.ndarray) -> np.ndarray:
@@ -182,6 +185,11 @@ class MovementPrimitivePolicy(TimeIndexedPolicy):
         self.open_loop_start = np.array(np.broadcast_to(start, (len(open_loop),)))
         self.n_tracked = self.positions.size
         self.n_dof = self.n_tracked + len(open_loop)
+        if self.n_dof * self.n_basis > MAX_WEIGHTS:
+            raise ValueError(
+                f"{type(self).__name__}: {self.n_dof} degrees of freedom x {self.n_basis} basis functions is more "
+                f"than {MAX_WEIGHTS:,} weights: track fewer entries or use fewer basis functions"
+            )
         self._kwargs = dict(
             n_basis=self.n_basis,
             duration=duration,
