@@ -489,6 +489,8 @@ def test_keyframes_fit_the_interpolated_demo_and_refuse_bad_rows():
         ([[0, 0, 0, 0, 0, float("nan")]], "NaN or inf"),
         ("abc", "one offset per degree of freedom"),
         ([[0, 0.5, 0, 0, 0, 0], [50, 0.5, 0, 0, 0, 0]], "first keyframe is the start"),
+        ([[0, 0, 0, 0, 0, 0], ["50", 1, 1, 1, 1, 1]], "one offset per degree of freedom"),
+        ([[0, 0, 0, 0, 0, 0], [True, 1, 1, 1, 1, 1]], "one offset per degree of freedom"),
     ]:
         with pytest.raises(ValueError, match=match):
             DMPPolicy(env.observation_space, env.action_space, horizon=100, keyframes=bad)
@@ -500,8 +502,11 @@ def test_keyframes_fit_the_interpolated_demo_and_refuse_bad_rows():
     with pytest.raises(ValueError, match="more than 1,000,000 weights"):
         DMPPolicy(wide, wide, horizon=100, n_basis=1000, tracking="delta")
     # a long primitive is fitted to a demo sampled at 2,001 points (bounded memory), to the same goal
-    long = DMPPolicy(env.observation_space, env.action_space, horizon=10**9, keyframes=[[0, 0, 0, 0, 0, 0], rows[-1]])
-    assert long.keyframe_demo([[0, 0, 0, 0, 0, 0], rows[-1]]).shape == (2001, 5)
+    far = [[0, 0, 0, 0, 0, 0], [10**9, *rows[-1][1:]]]
+    long = DMPPolicy(env.observation_space, env.action_space, horizon=10**9, keyframes=far)
+    assert long.keyframe_demo(far).shape == (2001, 5)
+    with pytest.raises(ValueError, match="would fall between"):  # a pulse narrower than the sampling
+        long.keyframe_demo([[0, 0, 0, 0, 0, 0], [5 * 10**8, 0, 0, 0, 0, 1], [5 * 10**8 + 20, 0, 0, 0, 0, 0]])
     np.testing.assert_allclose(long.goal.detach().numpy(), rows[-1][1:], rtol=1e-6)
 
 

@@ -1056,7 +1056,8 @@ def _build(
         raise ValueError("the checkpoint has no observation_space/action_space")
     if not isinstance(data.get("policy_kwargs", {}), dict):
         raise ValueError(f"the checkpoint's policy_kwargs {data.get('policy_kwargs')!r} is not a dict")
-    data.get("policy_kwargs", {}).pop("device", None)
+    if "policy_kwargs" in data:  # (a copy: the dict may be the caller's, from custom_objects)
+        data["policy_kwargs"] = {k: v for k, v in data["policy_kwargs"].items() if k != "device"}
     if env is not None:
         env = cls._wrap_env(env, data.get("verbose", 0))
         check_for_correct_spaces(env, data["observation_space"], data["action_space"])

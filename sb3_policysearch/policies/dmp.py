@@ -119,14 +119,19 @@ class DMPPolicy(MovementPrimitivePolicy):
     def keyframe_demo(self, keyframes: Any) -> np.ndarray:
         """The demonstration that ``keyframes`` describe (see the class docstring), at the env steps.
 
-        :param keyframes: rows ``[step, offset_1, ..., offset_n_dof]``.
+        :param keyframes: rows ``[step, offset_1, ..., offset_n_dof]`` (a list of lists of numbers).
         :return: positions relative to the start, ``(duration + 1, n_dof)`` at the env steps (at
             :data:`MAX_KEYFRAME_SAMPLES` + 1 equally spaced points for a longer primitive).
         :raises ValueError: for rows of the wrong length, non-finite values, a first row that is not step 0 with
             zero offsets, or steps that do not increase strictly and end by ``duration``.
         """
+        numbers = isinstance(keyframes, (list, tuple)) and all(
+            isinstance(row, (list, tuple))
+            and all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in row)
+            for row in keyframes
+        )
         try:
-            rows = np.asarray(keyframes, dtype=np.float64)
+            rows = np.asarray(keyframes, dtype=np.float64) if numbers else np.zeros((0, 0))
         except (TypeError, ValueError, OverflowError):
             rows = np.zeros((0, 0))
         if rows.ndim != 2 or rows.shape[1] != 1 + self.n_dof or rows.shape[0] < 1 or rows.shape[0] > 10_000:
@@ -154,6 +159,11 @@ class DMPPolicy(MovementPrimitivePolicy):
             raise ValueError(
                 f"keyframes: fitting {self.n_dof} degrees of freedom x {self.n_basis} basis functions would take "
                 f"more than {MAX_FIT_ELEMENTS:,} elements per sample: track fewer entries or use fewer basis functions"
+            )
+        if np.min(np.diff(steps), initial=np.inf) < self.duration / samples:
+            raise ValueError(
+                f"keyframes closer than {self.duration / samples:g} steps apart would fall between the "
+                f"{samples + 1} points this primitive's demo is sampled at: spread them, or fit() a demo"
             )
         grid = np.linspace(0.0, self.duration, samples + 1)
         return np.stack([np.interp(grid, steps, rows[:, 1 + j]) for j in range(self.n_dof)], axis=1)
