@@ -372,13 +372,8 @@ def test_contextual_reps_draws_candidates_for_each_episode_context(tmp_path):
     np.testing.assert_allclose(loaded.predict(obs)[0], actions, atol=1e-6)
 
 
-@pytest.mark.parametrize("algo", [REPS, MORE])
-def test_candidates_per_context_share_a_goal(algo):
-    env = fetch_env(4)
-    model = algo("GoalErrorPolicy", env, seed=1, context="desired_goal", population_size=12, candidates_per_context=3)
-    assert model.search.name == f"contextual_{algo.__name__.lower()}"
-    # GoalErrorPolicy reads the goal itself: by default the search mean does not depend on it
-    assert model.search.gain.shape[1] == 1 and model._group_size() == 3
+def record_told_contexts(model) -> list:
+    """The contexts each ``search.tell`` of ``model`` is given, appended to the returned list as they come."""
     told = []
     original_tell = model.search.tell
 
@@ -387,6 +382,17 @@ def test_candidates_per_context_share_a_goal(algo):
         return original_tell(thetas, returns, contexts)
 
     model.search.tell = recording_tell
+    return told
+
+
+@pytest.mark.parametrize("algo", [REPS, MORE])
+def test_candidates_per_context_share_a_goal(algo):
+    env = fetch_env(4)
+    model = algo("GoalErrorPolicy", env, seed=1, context="desired_goal", population_size=12, candidates_per_context=3)
+    assert model.search.name == f"contextual_{algo.__name__.lower()}"
+    # GoalErrorPolicy reads the goal itself: by default the search mean does not depend on it
+    assert model.search.gain.shape[1] == 1 and model._group_size() == 3
+    told = record_told_contexts(model)
     model.learn(600)  # one generation: 12 candidates x 50 steps
     contexts = told[0]
     # groups of three consecutive candidates played the same goal, the four groups different ones
@@ -416,14 +422,7 @@ def test_index_contexts_read_entries_of_a_flat_observation_and_save_as_plain_dat
     env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0)
     model = REPS("LinearPolicy", env, seed=0, context=(1, 3), population_size=4, normalize_obs=False)
     assert model.context == [1, 3] and model.search.context_dim == 2
-    told = []
-    original_tell = model.search.tell
-
-    def recording_tell(thetas, returns, contexts=None):
-        told.append(np.array(contexts))
-        return original_tell(thetas, returns, contexts)
-
-    model.search.tell = recording_tell
+    told = record_told_contexts(model)
     model.learn(200)
     obs = env.reset()
     np.testing.assert_array_equal(model.contexts_of(obs), obs[:, [1, 3]].astype(np.float64))
