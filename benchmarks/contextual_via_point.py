@@ -27,6 +27,7 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+from via_point import zoo_entry  # (the shipped entries, read as the zoo reads them)
 
 RESULTS = Path(__file__).parent / "results"
 ENV_ID = "ContextualViaPointReaching-v0"
@@ -41,18 +42,6 @@ CONFIGS: dict[str, tuple[str, bool, str]] = {
     "MORE without context": ("MORE", False, ENV_ID),
     "MORE without context, the fixed task's entry": ("MORE", False, "ViaPointReaching-v0"),
 }
-
-
-def zoo_entry(algo: str, env_id: str = ENV_ID) -> dict[str, Any]:
-    """The shipped hyperparameters of ``algo`` on ``env_id`` (``policy_kwargs`` parsed)."""
-    import yaml
-
-    from sb3_policysearch.hub import _literal_dict
-
-    path = Path(__file__).parent.parent / "zoo_configs" / f"{algo.lower()}.yml"
-    entry = dict(yaml.safe_load(path.read_text())[env_id])
-    entry["policy_kwargs"] = _literal_dict(entry["policy_kwargs"], f"{path.name}: {env_id}: policy_kwargs")
-    return entry
 
 
 def score_goals(model: Any, env: Any) -> dict[str, float]:
@@ -161,7 +150,7 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=None, help="labels to run")
     parser.add_argument("--render", action="store_true", help="redraw from results/contextual_via_point.json")
     args = parser.parse_args()
-    budget = int(float(zoo_entry("REPS")["n_timesteps"])) // 100  # episodes (100 steps each)
+    budget = int(float(zoo_entry("REPS", ENV_ID)["n_timesteps"])) // 100  # episodes (100 steps each)
     path = RESULTS / "contextual_via_point.json"
     if args.render:
         render(json.loads(path.read_text()), budget)

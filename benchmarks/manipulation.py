@@ -41,6 +41,11 @@ DMP_EVAL_EPISODES = 10
 DMP_CELLS = {"dmp-creps": ("reps", True), "dmp-reps": ("reps", False)}
 
 
+def algo_name(algo: str) -> str:
+    """The zoo key and ``ALGORITHMS`` name of a cell's algorithm (PPO reads TRPO's entry; the DMP cells REPS's)."""
+    return "trpo" if algo == "ppo" else DMP_CELLS[algo][0] if algo in DMP_CELLS else algo
+
+
 def env_id(task: str) -> str:
     return f"robosuite/{task}-Panda-v0"
 
@@ -50,7 +55,7 @@ def config(algo: str, task: str) -> dict[str, Any]:
     DMP cells: REPS's entry, without its context for dmp-reps)."""
     from sb3_policysearch import hub
 
-    name = "trpo" if algo == "ppo" else DMP_CELLS[algo][0] if algo in DMP_CELLS else algo
+    name = algo_name(algo)
     entry = hub.read_plain_yaml(CONFIGS / f"{name}.yml")[env_id(task)]
     params = hub.sanitize_config(dict(entry), f"zoo_configs/{name}.yml")
     if algo in DMP_CELLS and not DMP_CELLS[algo][1]:
@@ -78,7 +83,7 @@ def make_model(algo: str, task: str, seed: int, params: dict[str, Any]) -> tuple
     env = make_vec_env(env_id(task), n_envs=n_envs, seed=seed)
     if normalize:
         env = VecNormalize(env, **(normalize if isinstance(normalize, dict) else {}))
-    cls = PPO if algo == "ppo" else ALGORITHMS[DMP_CELLS[algo][0] if algo in DMP_CELLS else algo]
+    cls = PPO if algo == "ppo" else ALGORITHMS[algo_name(algo)]
     return cls(policy, env, seed=seed, verbose=0, **params), env
 
 
@@ -159,7 +164,7 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
         print(f"{stem}: the demonstration, eval {mean:.1f} success {success:.2f}", flush=True)
     if model_path.is_file() and record_path.is_file():
         record = json.loads(record_path.read_text())
-        cls = PPO if algo == "ppo" else ALGORITHMS[DMP_CELLS[algo][0] if algo in DMP_CELLS else algo]
+        cls = PPO if algo == "ppo" else ALGORITHMS[algo_name(algo)]
         if model.get_vec_normalize_env() is not None:
             env = hub.load_vec_normalize(stats_path, env.venv, training=True)
         model = hub.load_checkpoint(model_path, algo=cls, env=env, seed=seed + len(record["evals"]))

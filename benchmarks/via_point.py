@@ -43,19 +43,15 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def zoo_entry(algo: str) -> dict[str, Any]:
-    """The shipped hyperparameters of ``algo`` on the via-point task (pycma and PI2-CMA take CMA-ES's), with
-    ``policy_kwargs`` parsed from rl-zoo's ``"dict(...)"`` string (literals only)."""
-    import yaml
-
-    from sb3_policysearch.hub import _literal_dict
+def zoo_entry(algo: str, env_id: str = ENV_ID) -> dict[str, Any]:
+    """The shipped hyperparameters of ``algo`` on ``env_id`` (pycma and PI2-CMA take CMA-ES's), read and checked
+    as the zoo reads them (``policy_kwargs`` parsed from rl-zoo's ``"dict(...)"`` string, literals only). Shared
+    with ``contextual_via_point.py``."""
+    from sb3_policysearch import hub
 
     name = "cmaes" if algo in ("pycma", "PI2CMA") else algo.lower()
     path = Path(__file__).parent.parent / "zoo_configs" / f"{name}.yml"
-    entry = dict(yaml.safe_load(path.read_text())[ENV_ID])
-    if isinstance(entry.get("policy_kwargs"), str):
-        entry["policy_kwargs"] = _literal_dict(entry["policy_kwargs"], f"{path.name}: {ENV_ID}: policy_kwargs")
-    return entry
+    return hub.sanitize_config(dict(hub.read_plain_yaml(path)[env_id]), f"zoo_configs/{name}.yml")
 
 
 def play(policy: Any, env: Any) -> dict[str, float]:

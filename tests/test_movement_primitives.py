@@ -501,6 +501,13 @@ def test_keyframes_fit_the_interpolated_demo_and_refuse_bad_rows():
     wide = spaces.Box(-1, 1, (2000,), np.float32)
     with pytest.raises(ValueError, match="more than 1,000,000 weights"):
         DMPPolicy(wide, wide, horizon=100, n_basis=1000, tracking="delta")
+    # many degrees of freedom: the keyframe demo is sampled more coarsely, so the fit's arrays stay bounded
+    wider = spaces.Box(-1, 1, (20_000,), np.float32)
+    frames = [[0] + [0.0] * 20_000, [2000] + [0.1] * 20_000]
+    many = DMPPolicy(wider, wider, horizon=2000, n_basis=1, tracking="delta", keyframes=frames)
+    demo = many.keyframe_demo(frames)
+    assert demo.shape[0] - 1 <= 10_000_000 // (1 + 4 * 20_000) and demo.shape[1] == 20_000
+    np.testing.assert_allclose(many.goal.detach().numpy(), 0.1, rtol=1e-6)
     # a long primitive is fitted to a demo sampled at 2,001 points (bounded memory), to the same goal
     far = [[0, 0, 0, 0, 0, 0], [10**9, *rows[-1][1:]]]
     long = DMPPolicy(env.observation_space, env.action_space, horizon=10**9, keyframes=far)

@@ -113,7 +113,7 @@ class DMPPolicy(MovementPrimitivePolicy):
         )
         if keyframes is not None:
             demo = self.keyframe_demo(keyframes)
-            self._kwargs["keyframes"] = [[float(v) for v in row] for row in np.asarray(keyframes, dtype=np.float64)]
+            self._kwargs["keyframes"] = np.asarray(keyframes, dtype=np.float64).tolist()
             self.fit(demo)
 
     def keyframe_demo(self, keyframes: Any) -> np.ndarray:
