@@ -22,14 +22,15 @@ from tests.helpers import crafted_data as _crafted_data
 from tests.helpers import fetch_env
 from tests.helpers import rewrite as _rewrite
 
-ACTION_BASED_KWARGS = {"trpo": {"n_steps": 64}, "nac": {"n_steps": 64}}
+ACTION_BASED_KWARGS = {"trpo": {"n_steps": 64}, "nac": {"n_steps": 64}, "moto": {"n_episodes": 2}}
 
 
 def _train(name: str, seed: int = 0):
     cls = ALGORITHMS[name]
     episodic = issubclass(cls, EpisodicAlgorithm)
     env = make_vec_env("Pendulum-v1", n_envs=2, seed=seed)
-    model = cls("LinearPolicy" if episodic else "MlpPolicy", env, seed=seed, **ACTION_BASED_KWARGS.get(name, {}))
+    policy = "LinearPolicy" if episodic else "TimeVaryingLinearGaussianPolicy" if name == "moto" else "MlpPolicy"
+    model = cls(policy, env, seed=seed, **ACTION_BASED_KWARGS.get(name, {}))
     return model.learn(300)
 
 

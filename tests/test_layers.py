@@ -24,6 +24,7 @@ LAYERS = {
     "gpomdp": 3,
     "nac": 3,
     "trpo": 3,
+    "moto": 3,
     "hub": 4,
     "zoo": 5,
     "train": 6,

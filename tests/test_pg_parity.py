@@ -43,8 +43,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFram
 from sb3_policysearch import ALGORITHMS, load_checkpoint
 from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm
 
+#: SB3's actor-critic patterns (``MlpPolicy``, ``CnnPolicy``, every space); MOTO is left out: its policy is
+#: time-indexed and Box-only, and tests/test_moto.py runs the patterns that apply to it
 MODEL_LIST = sorted(
-    (cls for cls in ALGORITHMS.values() if issubclass(cls, PolicyGradientAlgorithm)), key=lambda c: c.__name__
+    (cls for cls in ALGORITHMS.values() if issubclass(cls, PolicyGradientAlgorithm) and cls.__name__ != "MOTO"),
+    key=lambda c: c.__name__,
 )
 IDS = [cls.__name__ for cls in MODEL_LIST]
 BOX_SPACE_FLOAT64 = spaces.Box(low=-1, high=1, shape=(2,), dtype=np.float64)

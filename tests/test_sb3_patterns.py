@@ -29,7 +29,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_policysearch as ps
 
-ALGORITHMS = sorted(ps.ALGORITHMS.items())
+#: every algorithm of the registry but MOTO, whose time-indexed, Box-only policy cannot take ``MlpPolicy`` or
+#: categorical spaces: tests/test_moto.py runs the patterns that apply to it (predict, callbacks, logger, seeds)
+ALGORITHMS = sorted((name, cls) for name, cls in ps.ALGORITHMS.items() if name != "moto")
 NAMES = [name for name, _ in ALGORITHMS]
 CLASSES = [cls for _, cls in ALGORITHMS]
 #: the episodic classes (the action-based ones run SB3's own test_predict.py and test_spaces.py, ported in

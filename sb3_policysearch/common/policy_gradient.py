@@ -368,10 +368,7 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         while active.any() if episodic else n_steps < n_rollout_steps:
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
                 self.policy.reset_noise(n_envs)
-            with th.no_grad():
-                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
-                actions_t, values_t, log_probs_t = self.policy(obs_tensor)
-            actions = actions_t.cpu().numpy()
+            actions, values, log_probs = self._rollout_step(self._last_obs)
             clipped_actions = actions  # the names of SB3's collect_rollouts, for callbacks reading locals
             if isinstance(self.action_space, spaces.Box):
                 if self.policy.squash_output:
@@ -417,8 +414,8 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
                 self._last_obs,  # type: ignore[arg-type]
                 actions,
                 rewards,
-                values_t.cpu().numpy().reshape(-1) if self.use_critic else zero_values,
-                log_probs_t.cpu().numpy().reshape(-1),
+                values.reshape(-1) if self.use_critic else zero_values,
+                log_probs.reshape(-1),
                 self._episode_timesteps,
                 active,
                 dones,
@@ -449,6 +446,18 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
         callback.update_locals(locals())
         callback.on_rollout_end()
         return True
+
+    def _rollout_step(self, obs: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The actions of one VecEnv step of the rollout, with the critic's values and the actions'
+        log-probabilities (an algorithm whose policy is not an SB3 actor-critic, MOTO's time-indexed one,
+        overrides this).
+
+        :param obs: the slots' observations.
+        :return: ``(actions, values, log_probs)`` as numpy arrays (actions unclipped, as SB3 stores them).
+        """
+        with th.no_grad():
+            actions_t, values_t, log_probs_t = self.policy(obs_as_tensor(obs, self.device))
+        return actions_t.cpu().numpy(), values_t.cpu().numpy(), log_probs_t.cpu().numpy()
 
     # ------------------------------------------------------------------ shared pieces of the updates
     def _fit_critic(self, samples: EpisodeSamples, targets: th.Tensor, n_epochs: int, batch_size: int | None) -> float:

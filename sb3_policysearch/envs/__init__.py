@@ -6,6 +6,12 @@ import importlib
 
 import gymnasium as gym
 
+from sb3_policysearch.envs.linear_quadratic import (
+    LinearQuadraticEnv,
+    linear_policy_return,
+    register_linear_quadratic_env,
+    riccati_gains,
+)
 from sb3_policysearch.envs.robosuite_tasks import (
     ROBOSUITE_ROBOTS,
     ROBOSUITE_TASKS,
@@ -23,20 +29,24 @@ __all__ = [
     "ROBOSUITE_ROBOTS",
     "ROBOSUITE_TASKS",
     "ContextualViaPointReachingEnv",
+    "LinearQuadraticEnv",
     "RobosuiteEnv",
     "ViaPointReachingEnv",
     "ensure_registered",
+    "linear_policy_return",
     "register_envs",
+    "riccati_gains",
     "robosuite_env_id",
 ]
 
 
 def register_envs() -> None:
     """Register the package's own env ids with Gymnasium (``import sb3_policysearch`` does it; no simulator is
-    imported until an env is made): ``robosuite/<Task>-Panda-v0``, ``ViaPointReaching-v0`` and
-    ``ContextualViaPointReaching-v0``."""
+    imported until an env is made): ``robosuite/<Task>-Panda-v0``, ``ViaPointReaching-v0``,
+    ``ContextualViaPointReaching-v0`` and ``LinearQuadratic-v0``."""
     register_robosuite_envs()
     register_via_point_envs()
+    register_linear_quadratic_env()
 
 
 # env id prefixes and the package whose import registers them
@@ -58,7 +68,7 @@ def ensure_registered(env_id: str) -> None:
     """
     if env_id in gym.registry or ":" in env_id:
         return
-    if env_id.startswith("robosuite/") or "ViaPointReaching" in env_id:
+    if env_id.startswith("robosuite/") or "ViaPointReaching" in env_id or env_id == "LinearQuadratic-v0":
         register_envs()
     for prefix, module in _PROVIDERS.items():
         if env_id.startswith(prefix):

@@ -7,6 +7,7 @@ from sb3_policysearch.policies.linear import LinearPolicy
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
 from sb3_policysearch.policies.promp import ProMPPolicy
 from sb3_policysearch.policies.time_indexed import TimeIndexedPolicy
+from sb3_policysearch.policies.time_varying import TimeVaryingLinearGaussianPolicy
 
 __all__ = [
     "ActorSpec",
@@ -16,4 +17,5 @@ __all__ = [
     "LinearPolicy",
     "ProMPPolicy",
     "TimeIndexedPolicy",
+    "TimeVaryingLinearGaussianPolicy",
 ]

@@ -124,7 +124,7 @@ class ObservationEntries:
 
 
 class TimeIndexedPolicy(BasePolicy):
-    """Base class of deterministic policies that act on the step within the episode (see the module docstring).
+    """Base class of policies that act on the step within the episode (see the module docstring).
 
     A subclass sets :attr:`state_dim` and implements :meth:`initial_state` and :meth:`step` in numpy, batched over
     rows, for parameters given as :data:`Params` (name -> array with a leading axis of 1 or ``n``).
@@ -181,6 +181,16 @@ class TimeIndexedPolicy(BasePolicy):
         """
         raise NotImplementedError
 
+    def explore(self, outputs: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """The actions ``predict(..., deterministic=False)`` takes: the outputs themselves for a deterministic
+        policy; a stochastic one (MOTO's) draws around them.
+
+        :param outputs: ``(n, action_dim)`` outputs of :meth:`step`.
+        :param steps: ``(n,)`` the steps they were computed at.
+        :return: ``(n, action_dim)``.
+        """
+        return outputs
+
     def parameter_activations(self, steps: int) -> np.ndarray | None:
         """How much each searched parameter acts at each step (PI2's per-basis update), or None: every parameter
         at every step.
@@ -225,7 +235,7 @@ class TimeIndexedPolicy(BasePolicy):
         :param observation: one observation or a batch.
         :param state: the state this method returned last (one row per env), or None to start every episode.
         :param episode_start: per env, whether its episode starts with this observation (its row is made anew).
-        :param deterministic: ignored: the policy is deterministic.
+        :param deterministic: the mean action (False: :meth:`explore` draws one; deterministic policies ignore it).
         :return: the actions and ``(state,)``.
         :raises ValueError: for observations that do not fit the observation space, a state whose shape does not
             fit them, or NaN actions (from NaN observations or a NaN state).
@@ -258,7 +268,10 @@ class TimeIndexedPolicy(BasePolicy):
             )
         params = self.numpy_params()
         rows = self.advance(obs, None if state is None else state[0], episode_start, params, n)
+        steps = rows[:, 0].copy()
         outputs = self.step(obs, rows, params)
+        if not deterministic:
+            outputs = self.explore(outputs, steps)
         if np.isnan(outputs).any():
             raise ValueError(
                 f"{type(self).__name__}.predict computed NaN actions: the observations, the state or the parameters "

@@ -217,7 +217,7 @@ def _group_sums(x: np.ndarray, index: np.ndarray, n_groups: int) -> np.ndarray:
 
 
 def _ridge_fit(
-    x: np.ndarray, y: np.ndarray, ridge: float | None, groups: np.ndarray | None
+    x: np.ndarray, y: np.ndarray, ridge: float | None, groups: np.ndarray | None, weights: np.ndarray | None = None
 ) -> tuple[np.ndarray, float]:
     """Ridge regression of ``y`` on the columns of ``x`` plus unpenalised intercepts (one, or one per group).
 
@@ -225,23 +225,27 @@ def _ridge_fit(
     ridge solution is read off one SVD of the centred features. With ``ridge=None`` the penalty is chosen from a
     log grid by leave-one-out cross-validation (the PRESS statistic, exact for ridge regression through the hat
     matrix): a pool that is small or noisy against the features gets a smooth model instead of an interpolating
-    one.
+    one. With sample ``weights`` (importance weights) it minimises ``sum_i w_i (y_i - x_i' b - c)^2 + lam |b|^2``
+    (weighted centring, rows scaled by ``sqrt(w_i)``; the weights are rescaled to mean 1, so ``ridge`` keeps its
+    meaning).
 
     :return: the coefficients and the mean intercept.
     """
     n = x.shape[0]
     index = np.zeros(n, dtype=np.int64) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
     index = index.reshape(-1)
-    counts = np.bincount(index).astype(np.float64)
-    x_mean = _group_sums(x, index, counts.size) / counts[:, None]
-    y_mean = np.bincount(index, weights=y) / counts
-    xc, yc = x - x_mean[index], y - y_mean[index]
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64) / np.mean(weights)
+    counts = np.bincount(index, weights=w).astype(np.float64)
+    x_mean = _group_sums(x * w[:, None], index, counts.size) / counts[:, None]
+    y_mean = np.bincount(index, weights=y * w) / counts
+    root = np.sqrt(w)
+    xc, yc = (x - x_mean[index]) * root[:, None], (y - y_mean[index]) * root
     u, sv, vt = np.linalg.svd(xc, full_matrices=False)
     uty = u.T @ yc
 
     def press(lam: float) -> float:
         shrink = sv**2 / (sv**2 + lam)
-        h = 1.0 / counts[index] + (u**2) @ shrink  # hat-matrix diagonal, the intercepts' share included
+        h = w / counts[index] + (u**2) @ shrink  # hat-matrix diagonal, the intercepts' share included
         return float(np.mean(((yc - u @ (shrink * uty)) / np.maximum(1.0 - h, 1e-9)) ** 2))
 
     if ridge is None:
@@ -331,6 +335,7 @@ def fit_contextual_quadratic(
     ridge: float | None = 1e-6,
     groups: np.ndarray | None = None,
     diagonal: bool = False,
+    weights: np.ndarray | None = None,
 ) -> ContextualQuadraticModel:
     """Ridge regression of ``y`` on ``[z, z_i z_j, z_i psi_l, psi, psi_l psi_m]`` plus intercepts (as
     :func:`fit_quadratic`).
@@ -341,6 +346,7 @@ def fit_contextual_quadratic(
     :param ridge: penalty relative to ``n``; None: chosen by leave-one-out cross-validation.
     :param groups: optional group index per sample (one intercept per group).
     :param diagonal: fit ``A`` diagonal (``z_i^2`` features only); ``quad`` is then its diagonal.
+    :param weights: positive sample weights ``(n,)`` (weighted least squares), or None.
     :return: the fitted model.
     """
     d, k = z.shape[1], psi.shape[1]
@@ -348,7 +354,7 @@ def fit_contextual_quadratic(
     cross = (z[:, :, None] * psi[:, None, :]).reshape(z.shape[0], d * k)
     z_terms = np.concatenate([z, z**2], axis=1) if diagonal else quadratic_features(z)[:, 1:]
     x = np.concatenate([z_terms, cross, quadratic_features(psi)[:, 1:]], axis=1)
-    w, const = _ridge_fit(x, y, ridge, groups)
+    w, const = _ridge_fit(x, y, ridge, groups, weights)
     i = d + n_quad
     return ContextualQuadraticModel(
         quad=w[d:i].copy() if diagonal else _unpack_quad(w[d:i], d),

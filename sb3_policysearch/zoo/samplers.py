@@ -86,6 +86,15 @@ def _trpo(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, An
     }
 
 
+def _moto(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "n_episodes": trial.suggest_categorical("n_episodes", [10, 20, 50, 100]),
+        "epsilon": trial.suggest_float("epsilon", 0.01, 1.0, log=True),
+        "entropy_loss": trial.suggest_float("entropy_loss", 1e-3, 0.2, log=True),
+        "n_reuse": trial.suggest_categorical("n_reuse", [1, 2, 3, 5]),
+    }
+
+
 def _episodic_only(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
     return _episodic(trial)
 
@@ -125,6 +134,7 @@ SAMPLERS: dict[str, Sampler] = {
     "gpomdp": _likelihood_ratio,
     "nac": _natural,
     "trpo": _trpo,
+    "moto": _moto,
 }
 
 

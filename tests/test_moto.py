@@ -1,0 +1,303 @@
+"""MOTO, its time-varying linear-Gaussian policy and the linear-quadratic task it is checked on."""
+
+from __future__ import annotations
+
+import json
+import resource
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_policysearch import MOTO, TimeVaryingLinearGaussianPolicy
+from sb3_policysearch.common.safe_state import STATE_ENTRY
+from sb3_policysearch.envs import LinearQuadraticEnv, linear_policy_return, riccati_gains
+from sb3_policysearch.hub import load_checkpoint
+from sb3_policysearch.moto.update import update_step
+from sb3_policysearch.search.gaussian import ContextualGaussian
+from tests.helpers import rewrite
+
+POLICY = "TimeVaryingLinearGaussianPolicy"
+
+
+def lq_env(n_envs: int = 5, seed: int = 0, **kwargs):
+    return make_vec_env("LinearQuadratic-v0", n_envs=n_envs, seed=seed, env_kwargs=kwargs)
+
+
+def gains_of(model: MOTO) -> tuple[np.ndarray, np.ndarray]:
+    return model.policy.gains.detach().numpy().copy(), model.policy.offsets.detach().numpy().copy()
+
+
+# ------------------------------------------------------------------ the linear-quadratic task
+def test_riccati_return_matches_monte_carlo_and_is_optimal():
+    env = LinearQuadraticEnv(horizon=20, noise_cov=1e-3)
+    gains, expected = riccati_gains(env)
+    assert linear_policy_return(env, gains) == pytest.approx(expected, rel=1e-10)
+    returns = []
+    for episode in range(2000):
+        x, _ = env.reset(seed=episode)
+        total, done, t = 0.0, False, 0
+        while not done:
+            x, r, _, done, _ = env.step(gains[t] @ x)
+            total, t = total + r, t + 1
+        returns.append(total)
+    assert abs(np.mean(returns) - expected) < 4 * np.std(returns) / np.sqrt(len(returns))
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # every perturbation of the optimum loses return
+        worse = gains + 0.05 * rng.standard_normal(gains.shape) * np.abs(gains).max()
+        assert linear_policy_return(env, worse, 0.01 * rng.standard_normal(gains.shape[:2])) < expected
+
+
+def test_linear_quadratic_env_follows_the_api_and_takes_its_matrices():
+    check_env(LinearQuadraticEnv(render_mode="rgb_array"))
+    assert LinearQuadraticEnv(render_mode="rgb_array").render().shape == (32, 256, 3)
+    env = gym.make("LinearQuadratic-v0", A=np.eye(3), B=np.ones((3, 2)), Q=2.0, R=np.eye(2), horizon=7).unwrapped
+    assert env.A.shape == (3, 3) and env.B.shape == (3, 2) and env.horizon == 7 and env.time_limit == 7
+    np.testing.assert_array_equal(env.Q, 2.0 * np.eye(3))
+    x, _ = env.reset(seed=0)
+    y, r, terminated, truncated, _ = env.step(np.array([0.5, -0.5]))
+    assert not terminated and not truncated and r < 0
+    with pytest.raises(ValueError, match="R must be positive definite"):
+        LinearQuadraticEnv(R=0.0)
+    with pytest.raises(ValueError, match="B must be a matrix with 2 rows"):
+        LinearQuadraticEnv(B=np.ones((3, 1)))
+    with pytest.raises(ValueError, match="noise_cov must be positive semi-definite"):
+        LinearQuadraticEnv(noise_cov=-1.0)
+    with pytest.raises(ValueError, match="action must be finite"):
+        env.step(np.array([np.nan, 0.0]))
+
+
+# ------------------------------------------------------------------ one step's update
+def _quadratic_problem(rng, n, m, size=300):
+    """Samples of a known Q(s, a) = -(a - G s - g)' H (a - G s - g) + s' s under a random old law."""
+    old = ContextualGaussian(rng.normal(size=(m, n + 1)), chol=np.tril(rng.normal(size=(m, m))) + 2 * np.eye(m))
+    states = rng.normal(size=(size, n)) * rng.uniform(0.5, 2.0, n) + rng.normal(size=n)
+    actions = old.sample(states, rng)
+    g_s, g_0 = rng.normal(size=(m, n)), rng.normal(size=m)
+    h = rng.normal(size=(m, m))
+    h = h @ h.T + 0.5 * np.eye(m)
+    d = actions - states @ g_s.T - g_0
+    targets = -np.einsum("ni,ij,nj->n", d, h, d) + np.sum(states**2, axis=1)
+    return old, states, actions, targets, (g_s, g_0, h)
+
+
+def test_update_reaches_the_greedy_law_when_the_bound_is_loose():
+    rng = np.random.default_rng(0)
+    old, states, actions, targets, (g_s, g_0, _) = _quadratic_problem(rng, 3, 2)
+    result = update_step(old, states, actions, targets, np.ones(len(states)), states, 1e3, None)
+    np.testing.assert_allclose(result.law.gain[:, 1:], g_s, atol=1e-4)
+    np.testing.assert_allclose(result.law.gain[:, 0], g_0, atol=1e-4)
+    assert result.r2 > 1 - 1e-9
+
+
+def test_value_is_the_expected_q_under_the_new_law():
+    rng = np.random.default_rng(1)
+    old, states, actions, targets, (g_s, g_0, h) = _quadratic_problem(rng, 2, 2)
+    result = update_step(old, states, actions, targets, np.ones(len(states)), states, 0.3, 0.1)
+    for s in states[:4]:
+        a = result.law.sample(np.repeat(s[None], 200_000, axis=0), rng)
+        d = a - g_s @ s - g_0
+        q = -np.einsum("ni,ij,nj->n", d, h, d) + s @ s
+        assert result.value(s[None])[0] == pytest.approx(q.mean(), abs=4 * q.std() / np.sqrt(len(q)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10**6),
+    n=st.integers(1, 4),
+    m=st.integers(1, 3),
+    epsilon=st.floats(1e-3, 2.0),
+    entropy_loss=st.one_of(st.none(), st.floats(0.0, 1.0)),
+)
+def test_every_update_keeps_both_bounds_on_the_fitted_state_distribution(seed, n, m, epsilon, entropy_loss):
+    rng = np.random.default_rng(seed)
+    old, states, actions, targets, _ = _quadratic_problem(rng, n, m, size=200)
+    targets = targets + rng.normal(size=len(targets)) * rng.uniform(0, 3)  # a noisy, imperfect model
+    weights = rng.uniform(0.2, 3.0, len(states))
+    visited = states[: len(states) // 2]
+    result = update_step(old, states, actions, targets, weights, visited, epsilon, entropy_loss)
+    # E_rho[KL(new || old)] under rho = N(mean, cov) of the visited states, computed here from the definition
+    mean, centred = visited.mean(axis=0), visited - visited.mean(axis=0)
+    cov = centred.T @ centred / len(visited)
+    new, prec = result.law, np.linalg.inv(old.cov)
+    delta_0, delta_s = new.gain[:, 0] - old.gain[:, 0], new.gain[:, 1:] - old.gain[:, 1:]
+    shift = delta_0 + delta_s @ mean
+    kl = 0.5 * (
+        np.trace(prec @ new.cov)
+        - m
+        + np.linalg.slogdet(old.cov)[1]
+        - np.linalg.slogdet(new.cov)[1]
+        + shift @ prec @ shift
+        + np.trace(delta_s.T @ prec @ delta_s @ cov)
+    )
+    assert kl <= epsilon * (1 + 1e-3) + 1e-9
+    if entropy_loss is not None:
+        assert old.entropy() - new.entropy() <= entropy_loss * (1 + 1e-3) + 1e-9
+
+
+# ------------------------------------------------------------------ the algorithm
+def test_moto_reaches_the_riccati_optimum_on_the_linear_quadratic_system():
+    """The issue's target: within 1% of the optimal expected return within 2,000 episodes, gains within 5%."""
+    env = lq_env()
+    task = LinearQuadraticEnv()
+    optimum_gains, optimum = riccati_gains(task)
+    model = MOTO(POLICY, env, n_episodes=50, epsilon=0.2, entropy_loss=0.01, seed=0)
+    model.learn(20 * 50 * task.horizon)  # 1,000 episodes
+    assert model.num_timesteps == 1000 * task.horizon
+    gains, offsets = gains_of(model)
+    gap = (optimum - linear_policy_return(task, gains, offsets)) / abs(optimum)
+    assert 0 <= gap < 0.01
+    assert np.linalg.norm(gains - optimum_gains) / np.linalg.norm(optimum_gains) < 0.05
+
+
+def test_moto_kl_log_matches_the_bound_and_reuse_is_weighted():
+    model = MOTO(POLICY, lq_env(), n_episodes=10, epsilon=0.05, entropy_loss=0.02, n_reuse=2, seed=0)
+    model.learn(3 * 10 * 50)
+    logged = model.logger.name_to_value
+    assert logged["train/kl_max"] <= 0.05 * (1 + 1e-3)
+    assert len(model.sample_pool) == 2  # the last two iterations
+
+
+def test_predict_evaluate_policy_and_a_reloaded_model_agree(tmp_path):
+    task = LinearQuadraticEnv()
+    model = MOTO(POLICY, lq_env(), n_episodes=10, seed=0).learn(2 * 10 * 50)
+    gains, offsets = gains_of(model)
+    # the deterministic predict is K_t s + k_t at each step, through SB3's recurrent state
+    obs, _ = task.reset(seed=3)
+    state, start = None, np.ones(1, dtype=bool)
+    for t in range(task.horizon):
+        action, state = model.predict(obs[None], state=state, episode_start=start, deterministic=True)
+        np.testing.assert_allclose(action[0], gains[t] @ obs + offsets[t], rtol=1e-12)
+        obs, *_ = task.step(action[0])
+        start = np.zeros(1, dtype=bool)
+    # the stochastic predict draws around it with the policy's covariance
+    draws = np.array([model.predict(obs, deterministic=False)[0] for _ in range(4000)])
+    assert draws.std() == pytest.approx(float(model.policy.chol[0, 0, 0]), rel=0.1)
+    returns = evaluate_policy(model, lq_env(3, seed=9), n_eval_episodes=6, return_episode_rewards=True)[0]
+    model.save(tmp_path / "moto")
+    for loaded in (MOTO.load(tmp_path / "moto.zip"), load_checkpoint(tmp_path / "moto.zip")):
+        again = evaluate_policy(loaded, lq_env(3, seed=9), n_eval_episodes=6, return_episode_rewards=True)[0]
+        assert again == returns
+        assert isinstance(loaded, MOTO) and len(loaded.sample_pool) == len(model.sample_pool)
+        for mine, theirs in zip(model.sample_pool, loaded.sample_pool, strict=True):
+            for key, value in mine.items():
+                np.testing.assert_array_equal(theirs[key], value)
+        np.testing.assert_array_equal(loaded.duals, model.duals)
+
+
+def test_save_load_continues_exactly(tmp_path):
+    model = MOTO(POLICY, lq_env(), n_episodes=10, seed=0).learn(2 * 10 * 50)
+    model.save(tmp_path / "moto")
+    loaded = load_checkpoint(tmp_path / "moto.zip", env=lq_env(seed=4))
+    model.set_env(lq_env(seed=4))
+    model.env.seed(model.seed)  # (loading re-seeds the env with the model's seed, as SB3's load does)
+    th.manual_seed(7)
+    model.learn(10 * 50, reset_num_timesteps=False)
+    th.manual_seed(7)
+    loaded.learn(10 * 50, reset_num_timesteps=False)
+    for mine, theirs in zip(gains_of(model), gains_of(loaded), strict=True):
+        np.testing.assert_array_equal(theirs, mine)
+    np.testing.assert_array_equal(loaded.policy.chol.numpy(), model.policy.chol.numpy())
+
+
+def test_callbacks_count_every_step_and_a_seed_fixes_the_run():
+    class Count(BaseCallback):
+        calls = 0
+
+        def _on_step(self) -> bool:
+            Count.calls += 1
+            return True
+
+    runs = [MOTO(POLICY, lq_env(), n_episodes=5, seed=3).learn(2 * 5 * 50, callback=Count()) for _ in range(2)]
+    assert Count.calls == 2 * 2 * 50  # one per VecEnv step: 5 slots, one episode each, 50 steps, two rollouts
+    np.testing.assert_array_equal(gains_of(runs[0])[0], gains_of(runs[1])[0])
+
+
+def test_the_horizon_is_the_env_time_limit():
+    assert MOTO(POLICY, make_vec_env("Pendulum-v1", n_envs=2)).policy.horizon == 200
+    assert MOTO(POLICY, lq_env(2, horizon=17)).policy.horizon == 17
+    assert MOTO(POLICY, lq_env(2), policy_kwargs=dict(horizon=9)).policy.horizon == 9
+
+
+# ------------------------------------------------------------------ bad input
+def test_bad_inputs_get_clear_errors():
+    with pytest.raises(ValueError, match="Box observation space"):
+        MOTO(POLICY, make_vec_env("FrozenLake-v1", n_envs=1))
+    with pytest.raises(ValueError, match="needs a Box action space"):
+        MOTO(POLICY, make_vec_env("CartPole-v1", n_envs=1))
+    with pytest.raises(ValueError, match="epsilon"):
+        MOTO(POLICY, lq_env(), epsilon=0.0)
+    with pytest.raises(ValueError, match="n_reuse"):
+        MOTO(POLICY, lq_env(), n_reuse=0)
+
+    class Endless(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (2,))
+        action_space = gym.spaces.Box(-1, 1, (1,))
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(2, dtype=np.float32), {}
+
+        def step(self, action):
+            return np.zeros(2, dtype=np.float32), 0.0, False, False, {}
+
+    with pytest.raises(ValueError, match="needs the episode length"):
+        MOTO(POLICY, Endless())
+    short = make_vec_env("LinearQuadratic-v0", n_envs=2, env_kwargs=dict(horizon=10))
+    model = MOTO(POLICY, short, n_episodes=2, policy_kwargs=dict(horizon=20))
+    with pytest.raises(ValueError, match="truncated after 10 steps, before the policy's horizon 20"):
+        model.learn(40)
+
+
+def test_corrupted_pools_are_refused_before_use():
+    model = MOTO(POLICY, lq_env(), n_episodes=5, seed=0).learn(5 * 50)
+    model.sample_pool[0]["next"][3] = 10**6
+    with pytest.raises(ValueError, match="iteration 0: bad next"):
+        model.learn(5 * 50, reset_num_timesteps=False)
+    model.sample_pool = [{"obs": np.zeros((2, 2))}]
+    with pytest.raises(ValueError, match="bad obs, actions"):
+        model.learn(5 * 50, reset_num_timesteps=False)
+    model.sample_pool = []
+    model.duals = np.zeros((50, 2))
+    with pytest.raises(ValueError, match="dual warm starts must be"):
+        model.learn(5 * 50, reset_num_timesteps=False)
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [("horizon", 10**9, "more than 10,000,000 numbers"), ("init_std", "1", "init_std"), ("horizon", 2.5, "horizon")],
+)
+def test_crafted_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match):
+    MOTO(POLICY, lq_env(), n_episodes=5, seed=0).learn(5 * 50).save(tmp_path / "model.zip")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    document["attributes"]["policy_kwargs"][field] = value
+    rewrite(tmp_path / "model.zip", tmp_path / "crafted.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ValueError, match=match):
+        load_checkpoint(tmp_path / "crafted.zip")
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
+
+
+def test_policy_refuses_wrong_states_and_covers_its_horizon():
+    policy = TimeVaryingLinearGaussianPolicy(
+        gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-5, 5, (1,)), horizon=3, init_std=0.5
+    )
+    with th.no_grad():
+        policy.gains[:] = th.arange(3, dtype=th.float64)[:, None, None]
+    obs = np.ones((2, 2), dtype=np.float32)
+    state = None
+    for t in range(5):  # after the horizon the last law holds
+        action, state = policy.predict(obs, state=state, deterministic=True)
+        np.testing.assert_allclose(action, np.full((2, 1), 2.0 * min(t, 2)))
+    with pytest.raises(ValueError, match="state of shape"):
+        policy.predict(obs, state=(np.zeros((3, 1)),))
+    with pytest.raises(ValueError, match="does not fit the observation space"):
+        policy.predict(np.ones((2, 3)))
