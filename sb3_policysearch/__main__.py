@@ -1,8 +1,8 @@
 """``python -m sb3_policysearch``: train an algorithm on a built-in default and print its return.
 
 Defaults: CEM with a linear policy on InvertedPendulum-v5 for 60k env steps. Every algorithm of the package is
-available (``--algo trpo``); the default policy is ``LinearPolicy`` for the episodic ones and ``MlpPolicy`` for the
-action-based ones.
+available (``--algo trpo``); the default policy is ``LinearPolicy`` for the episodic ones, ``MlpPolicy`` for the
+policy gradients and ``TimeVaryingLinearGaussianPolicy`` for MOTO.
 """
 
 from __future__ import annotations
@@ -58,7 +58,9 @@ def main(argv: list[str] | None = None) -> float:
     env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed)
     algo = ALGOS[args.algo]
     episodic = issubclass(algo, EpisodicAlgorithm)
-    policy = args.policy or ("LinearPolicy" if episodic else "MlpPolicy")
+    # the episodic ones search a linear policy; the others take an MLP where they have one (MOTO: its own policy)
+    own = "MlpPolicy" if "MlpPolicy" in algo.policy_aliases else next(iter(algo.policy_aliases))
+    policy = args.policy or ("LinearPolicy" if episodic else own)
     model: Any = algo(policy, env, seed=args.seed, verbose=0)  # type: ignore[call-arg]  # every subclass has defaults
     start = time.perf_counter()
     model.learn(args.steps)

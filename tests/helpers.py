@@ -45,3 +45,24 @@ def crafted_data(path: Path, marker: Path) -> bytes:
     blob = base64.b64encode(pickle.dumps(Payload(marker))).decode()
     data["policy_class"] = {":type:": "<class 'type'>", ":serialized:": blob}
     return json.dumps(data).encode()
+
+
+def refused_before_memory_is_spent(model_zip: Path, tmp_path: Path, field: str, value, match: str) -> None:
+    """A copy of ``model_zip`` whose saved ``policy_kwargs[field]`` is ``value`` is refused by ``load_checkpoint``
+    with an error matching ``match``, and the refusal allocates under 200 MB (nothing sized by the field)."""
+    import resource
+
+    import pytest
+
+    from sb3_policysearch.common.safe_state import STATE_ENTRY
+    from sb3_policysearch.hub import load_checkpoint
+
+    with zipfile.ZipFile(model_zip) as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    document["attributes"]["policy_kwargs"][field] = value
+    crafted = tmp_path / "crafted.zip"
+    rewrite(model_zip, crafted, {STATE_ENTRY: json.dumps(document).encode()})
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ValueError, match=match):
+        load_checkpoint(crafted)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB

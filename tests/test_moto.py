@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import resource
-import zipfile
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -18,12 +14,11 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_policysearch import MOTO, TimeVaryingLinearGaussianPolicy
-from sb3_policysearch.common.safe_state import STATE_ENTRY
 from sb3_policysearch.envs import LinearQuadraticEnv, linear_policy_return, riccati_gains
 from sb3_policysearch.hub import load_checkpoint
 from sb3_policysearch.moto.update import update_step
 from sb3_policysearch.search.gaussian import ContextualGaussian
-from tests.helpers import rewrite
+from tests.helpers import refused_before_memory_is_spent
 
 POLICY = "TimeVaryingLinearGaussianPolicy"
 
@@ -63,8 +58,11 @@ def test_linear_quadratic_env_follows_the_api_and_takes_its_matrices():
     assert env.A.shape == (3, 3) and env.B.shape == (3, 2) and env.horizon == 7 and env.time_limit == 7
     np.testing.assert_array_equal(env.Q, 2.0 * np.eye(3))
     x, _ = env.reset(seed=0)
-    y, r, terminated, truncated, _ = env.step(np.array([0.5, -0.5]))
-    assert not terminated and not truncated and r < 0
+    u = np.array([0.5, -0.5])
+    y, r, terminated, truncated, _ = env.step(u)
+    assert not terminated and not truncated
+    np.testing.assert_allclose(y, env.A @ x + env.B @ u, atol=0.01)  # (noise: 1 mm)
+    assert r == pytest.approx(-(y @ env.Q @ y + u @ env.R @ u), rel=1e-12)
     with pytest.raises(ValueError, match="R must be positive definite"):
         LinearQuadraticEnv(R=0.0)
     with pytest.raises(ValueError, match="B must be a matrix with 2 rows"):
@@ -276,14 +274,7 @@ def test_corrupted_pools_are_refused_before_use():
 )
 def test_crafted_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match):
     MOTO(POLICY, lq_env(), n_episodes=5, seed=0).learn(5 * 50).save(tmp_path / "model.zip")
-    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
-        document = json.loads(archive.read(STATE_ENTRY))
-    document["attributes"]["policy_kwargs"][field] = value
-    rewrite(tmp_path / "model.zip", tmp_path / "crafted.zip", {STATE_ENTRY: json.dumps(document).encode()})
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    with pytest.raises(ValueError, match=match):
-        load_checkpoint(tmp_path / "crafted.zip")
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
+    refused_before_memory_is_spent(tmp_path / "model.zip", tmp_path, field, value, match)
 
 
 def test_policy_refuses_wrong_states_and_covers_its_horizon():

@@ -418,24 +418,11 @@ def test_promp_condition_checks_its_inputs():
     ],
 )
 def test_crafted_primitive_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match):
-    import json
-    import resource
-    import zipfile
-
-    from sb3_policysearch.common.safe_state import STATE_ENTRY
-    from sb3_policysearch.hub import load_checkpoint
-    from tests.helpers import rewrite
+    from tests.helpers import refused_before_memory_is_spent
 
     model = CMAES("DMPPolicy", "ViaPointReaching-v0", n_envs=2, seed=0, policy_kwargs=dict(n_basis=3))
     model.save(tmp_path / "model.zip")
-    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
-        document = json.loads(archive.read(STATE_ENTRY))
-    document["attributes"]["policy_kwargs"][field] = value
-    rewrite(tmp_path / "model.zip", tmp_path / "crafted.zip", {STATE_ENTRY: json.dumps(document).encode()})
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    with pytest.raises(ValueError, match=match):
-        load_checkpoint(tmp_path / "crafted.zip")
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB: no array of n_basis
+    refused_before_memory_is_spent(tmp_path / "model.zip", tmp_path, field, value, match)
 
 
 def test_contextual_predict_moves_the_primitive_with_the_context():

@@ -169,6 +169,27 @@ def test_train_and_enjoy_a_movement_primitive(tmp_path, capsys):
     assert printed and float(printed[0].split(":")[1]) == pytest.approx(expected, rel=1e-5)
 
 
+def test_train_and_enjoy_moto(tmp_path, capsys):
+    """MOTO's time-varying policy through the zoo: enjoy passes the step back as the state, so its episode return
+    is evaluate_policy's (the task made deterministic: no initial-state spread, no noise)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_policysearch.enjoy import main as enjoy
+    from sb3_policysearch.train import main as train
+
+    env_id, logs = "LinearQuadratic-v0", tmp_path / "logs"
+    common = ["--algo", "moto", "--env", env_id, "-f", str(logs), "--env-kwargs", "init_cov:0.0", "noise_cov:0.0"]
+    train([*common, "-n", "5000", "--seed", "0", "--eval-freq", "-1", "--verbose", "0"])
+    model = hub.load_checkpoint(logs / "moto" / f"{env_id}_1" / f"{env_id}.zip")
+    assert type(model.policy).__name__ == "TimeVaryingLinearGaussianPolicy" and model.n_episodes == 50
+    env = make_vec_env(env_id, n_envs=1, env_kwargs=dict(init_cov=0.0, noise_cov=0.0))
+    (expected,), _ = evaluate_policy(model, env, n_eval_episodes=1, return_episode_rewards=True)
+    capsys.readouterr()
+    enjoy([*common, "--no-render", "-n", "60", "--verbose", "1"])
+    printed = [line for line in capsys.readouterr().out.splitlines() if "Episode Reward" in line]
+    assert printed and float(printed[0].split(":")[1]) == pytest.approx(expected, abs=0.006)  # (printed to 0.01)
+
+
 @pytest.mark.parametrize("algo", ["cem", "trpo"], ids=["episodic", "action-based"])
 def test_optimize_two_trials(algo, tmp_path):
     from sb3_policysearch.train import main

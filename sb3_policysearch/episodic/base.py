@@ -69,7 +69,7 @@ from sb3_policysearch.policies.dmp import DMPPolicy
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
 from sb3_policysearch.policies.promp import ProMPPolicy
-from sb3_policysearch.policies.time_indexed import TimeIndexedPolicy
+from sb3_policysearch.policies.time_indexed import TimeIndexedPolicy, with_horizon
 
 __all__ = ["EpisodicAlgorithm", "SearchDivergedError"]
 
@@ -367,15 +367,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         _check_observation_space(self.policy_class, self.observation_space)
-        if issubclass(self.policy_class, TimeIndexedPolicy) and self.policy_kwargs.get("horizon") is None:
-            # a time-indexed policy is built for the episode length: the env's time limit unless given
+        if issubclass(self.policy_class, TimeIndexedPolicy):  # built for the episode length: the env's time limit
             horizon = self.max_episode_steps or env_time_limit(self.env)
-            if horizon is None:
-                raise ValueError(
-                    f"{self.policy_class.__name__} needs the episode length: the env has no time limit, so pass "
-                    "policy_kwargs=dict(horizon=...) or max_episode_steps=..."
-                )
-            self.policy_kwargs = {**self.policy_kwargs, "horizon": int(horizon)}  # (not the caller's dict)
+            self.policy_kwargs = with_horizon(self.policy_kwargs, horizon, self.policy_class.__name__)
         try:
             self.policy = self.policy_class(
                 self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs

@@ -12,7 +12,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_policysearch.common.episode_buffer import env_time_limit
 from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm
 from sb3_policysearch.moto.update import QuadraticValue, update_step
-from sb3_policysearch.policies.time_indexed import check_int, check_number
+from sb3_policysearch.policies.time_indexed import check_int, check_number, with_horizon
 from sb3_policysearch.policies.time_varying import TimeVaryingLinearGaussianPolicy
 from sb3_policysearch.search.gaussian import ContextualGaussian
 from sb3_policysearch.search.utils import mixture_log_weights
@@ -116,14 +116,8 @@ class MOTO(PolicyGradientAlgorithm):
         )
 
     def _setup_model(self) -> None:
-        if self.policy_kwargs.get("horizon") is None:  # the policy is built for the env's episode length
-            horizon = self.max_episode_steps or env_time_limit(self.env)
-            if horizon is None:
-                raise ValueError(
-                    "MOTO's time-varying policy needs the episode length: the env has no time limit, so pass "
-                    "max_episode_steps=..., policy_kwargs=dict(horizon=...), or gym.make(..., max_episode_steps=N)"
-                )
-            self.policy_kwargs = {**self.policy_kwargs, "horizon": int(horizon)}  # (not the caller's dict)
+        horizon = self.max_episode_steps or env_time_limit(self.env)  # the policy is built for the episode length
+        self.policy_kwargs = with_horizon(self.policy_kwargs, horizon, "MOTO's TimeVaryingLinearGaussianPolicy")
         super()._setup_model()
         if self.duals is None or self.duals.shape != (self.policy.horizon, 2):
             self.duals = np.ones((self.policy.horizon, 2))

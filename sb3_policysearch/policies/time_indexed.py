@@ -31,7 +31,7 @@ from stable_baselines3.common.utils import is_vectorized_observation
 
 from sb3_policysearch.policies.actor_spec import ActorSpec
 
-__all__ = ["MAX_HORIZON", "ObservationEntries", "TimeIndexedPolicy", "check_int", "check_number"]
+__all__ = ["MAX_HORIZON", "ObservationEntries", "TimeIndexedPolicy", "check_int", "check_number", "with_horizon"]
 
 #: the longest episode a time-indexed policy is built for (a bound on values read from checkpoints)
 MAX_HORIZON = 10**9
@@ -72,6 +72,25 @@ def check_number(value: Any, what: str, low: float = -np.inf, high: float = np.i
         bounds = f"{'(' if open_low else '['}{low:g}, {high:g}]"
         raise ValueError(f"{what} must be a finite number in {bounds}, got {str(value)[:80]!r}")
     return float(value)
+
+
+def with_horizon(policy_kwargs: dict[str, Any], horizon: int | None, policy_name: str) -> dict[str, Any]:
+    """The keyword arguments of a time-indexed policy with ``horizon`` set to the episode length, unless given.
+
+    :param policy_kwargs: the caller's policy keyword arguments (not changed).
+    :param horizon: the episode length (the algorithm's ``max_episode_steps`` or the env's time limit), or None.
+    :param policy_name: the policy, for the error.
+    :return: the keyword arguments (a new dict where ``horizon`` is added).
+    :raises ValueError: when neither gives the episode length.
+    """
+    if policy_kwargs.get("horizon") is not None:
+        return policy_kwargs
+    if horizon is None:
+        raise ValueError(
+            f"{policy_name} needs the episode length: the env has no time limit, so pass "
+            "policy_kwargs=dict(horizon=...) or max_episode_steps=..."
+        )
+    return {**policy_kwargs, "horizon": int(horizon)}
 
 
 class ObservationEntries:
