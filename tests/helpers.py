@@ -47,9 +47,12 @@ def crafted_data(path: Path, marker: Path) -> bytes:
     return json.dumps(data).encode()
 
 
-def refused_before_memory_is_spent(model_zip: Path, tmp_path: Path, field: str, value, match: str) -> None:
-    """A copy of ``model_zip`` whose saved ``policy_kwargs[field]`` is ``value`` is refused by ``load_checkpoint``
-    with an error matching ``match``, and the refusal allocates under 200 MB (nothing sized by the field)."""
+def refused_before_memory_is_spent(
+    model_zip: Path, tmp_path: Path, field: str, value, match: str, where: str | None = "policy_kwargs"
+) -> None:
+    """A copy of ``model_zip`` whose saved ``policy_kwargs[field]`` (``where=None``: the attribute ``field``) is
+    ``value`` is refused by ``load_checkpoint`` with an error matching ``match``, and the refusal allocates under
+    200 MB (nothing sized by the field)."""
     import resource
 
     import pytest
@@ -59,7 +62,8 @@ def refused_before_memory_is_spent(model_zip: Path, tmp_path: Path, field: str, 
 
     with zipfile.ZipFile(model_zip) as archive:
         document = json.loads(archive.read(STATE_ENTRY))
-    document["attributes"]["policy_kwargs"][field] = value
+    attributes = document["attributes"]
+    (attributes if where is None else attributes[where])[field] = value
     crafted = tmp_path / "crafted.zip"
     rewrite(model_zip, crafted, {STATE_ENTRY: json.dumps(document).encode()})
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

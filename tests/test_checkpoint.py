@@ -22,7 +22,7 @@ from tests.helpers import crafted_data as _crafted_data
 from tests.helpers import fetch_env
 from tests.helpers import rewrite as _rewrite
 
-ACTION_BASED_KWARGS = {"trpo": {"n_steps": 64}, "nac": {"n_steps": 64}, "moto": {"n_episodes": 2}}
+ACTION_BASED_KWARGS = {"trpo": {"n_steps": 64}, "nac": {"n_steps": 64}, "moto": {"n_episodes": 4}}
 
 
 def _train(name: str, seed: int = 0):

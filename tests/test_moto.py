@@ -226,6 +226,24 @@ def test_the_horizon_is_the_env_time_limit():
 
 
 # ------------------------------------------------------------------ bad input
+class DummyEnvOf(gym.Env):
+    """Zero observations of a given space, 5 steps."""
+
+    action_space = gym.spaces.Box(-1, 1, (1,))
+
+    def __init__(self, observation_space):
+        self.observation_space = observation_space
+        self.time_limit = 5
+
+    def reset(self, seed=None, options=None):
+        self.t = 0
+        return np.zeros(self.observation_space.shape, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(self.observation_space.shape, dtype=np.float32), 0.0, False, self.t >= 5, {}
+
+
 def test_bad_inputs_get_clear_errors():
     with pytest.raises(ValueError, match="Box observation space"):
         MOTO(POLICY, make_vec_env("FrozenLake-v1", n_envs=1))
@@ -248,33 +266,111 @@ def test_bad_inputs_get_clear_errors():
 
     with pytest.raises(ValueError, match="needs the episode length"):
         MOTO(POLICY, Endless())
+    with pytest.raises(ValueError, match="n_episodes >= 3"):
+        MOTO(POLICY, lq_env(), n_episodes=2)
+    wide = DummyEnvOf(gym.spaces.Box(-1, 1, (300,)))
+    with pytest.raises(ValueError, match="coefficients per step"):
+        MOTO(POLICY, wide, n_episodes=301)
+    with pytest.raises(ValueError, match="at least one observation entry"):
+        MOTO(POLICY, DummyEnvOf(gym.spaces.Box(-1, 1, (0,))))
+    long = make_vec_env("LinearQuadratic-v0", n_envs=2, env_kwargs=dict(horizon=80))
+    with pytest.raises(ValueError, match="ran past the policy's horizon 50"):
+        MOTO(POLICY, long, n_episodes=3, policy_kwargs=dict(horizon=50)).learn(10)
     short = make_vec_env("LinearQuadratic-v0", n_envs=2, env_kwargs=dict(horizon=10))
-    model = MOTO(POLICY, short, n_episodes=2, policy_kwargs=dict(horizon=20))
+    model = MOTO(POLICY, short, n_episodes=3, policy_kwargs=dict(horizon=20))
     with pytest.raises(ValueError, match="truncated after 10 steps, before the policy's horizon 20"):
-        model.learn(40)
+        model.learn(60)
 
 
-def test_corrupted_pools_are_refused_before_use():
+def test_corrupted_pools_and_laws_are_refused_before_use():
     model = MOTO(POLICY, lq_env(), n_episodes=5, seed=0).learn(5 * 50)
-    model.sample_pool[0]["next"][3] = 10**6
-    with pytest.raises(ValueError, match="iteration 0: bad next"):
-        model.learn(5 * 50, reset_num_timesteps=False)
-    model.sample_pool = [{"obs": np.zeros((2, 2))}]
+    good = {k: v.copy() for k, v in model.sample_pool[0].items()}
+
+    def refused(match: str, **changes) -> None:
+        model.sample_pool = [{**good, **changes}]
+        with pytest.raises(ValueError, match=match):
+            model.learn(5 * 50, reset_num_timesteps=False)
+
+    refused("iteration 0: bad next", next=np.where(good["next"] == 3, 10**6, good["next"]))
+    nxt = good["next"].copy()
+    nxt[5] = 200  # a later sample, but of another episode
+    refused("the next step of the same episode", next=nxt)
+    refused("bad t", t=np.zeros_like(good["t"]) + 50)
+    refused("magnitudes above", obs=good["obs"] * 1e200)
+    model.sample_pool = [{"obs": np.zeros((2, 2)), "t": 3}]
     with pytest.raises(ValueError, match="bad obs, actions"):
         model.learn(5 * 50, reset_num_timesteps=False)
     model.sample_pool = []
-    model.duals = np.zeros((50, 2))
-    with pytest.raises(ValueError, match="dual warm starts must be"):
-        model.learn(5 * 50, reset_num_timesteps=False)
+    duals = model.duals
+    for wrong in (np.zeros((50, 2)), np.ones((7, 2))):
+        model.duals = wrong
+        with pytest.raises(ValueError, match="dual warm starts must be"):
+            model.learn(5 * 50, reset_num_timesteps=False)
+    model.duals = duals
+    for value in (0.0, -1.0, 1e7, np.nan):  # standard deviations a law cannot have
+        chol = model.policy.chol.clone()
+        with th.no_grad():
+            model.policy.chol[3, 0, 0] = value
+        with pytest.raises(ValueError, match="law of step 3"):
+            model.learn(5 * 50, reset_num_timesteps=False)
+        with th.no_grad():
+            model.policy.chol[:] = chol
+
+
+def test_steps_that_too_few_episodes_reach_keep_their_law():
+    """Episodes that end early leave the later steps with fewer states than rho_t needs: those laws are kept (their
+    KL bound would not hold the gains in the directions left out), and the model stays finite."""
+
+    class EndEarly(gym.Wrapper):
+        episode = 0
+
+        def reset(self, **kwargs):
+            EndEarly.episode += 1
+            self.t = 0
+            return self.env.reset(**kwargs)
+
+        def step(self, action):
+            self.t += 1
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated or (EndEarly.episode % 2 == 0 and self.t == 4), truncated, info
+
+    env = make_vec_env("LinearQuadratic-v0", n_envs=1, wrapper_class=EndEarly)
+    model = MOTO(POLICY, env, n_episodes=4, seed=0)
+    initial = model.policy.law(10)
+    model.learn(3 * 4 * 50)
+    assert model.logger.name_to_value["train/steps_kept"] == 50 - 4  # 2 of 4 episodes reach t >= 4: n + 1 = 3
+    np.testing.assert_array_equal(model.policy.law(10).gain, initial.gain)
+    assert not np.array_equal(model.policy.law(2).gain, initial.gain)
+    assert np.isfinite(model.policy.gains.detach().numpy()).all()
+
+
+def test_rewards_of_any_scale_are_learned_from():
+    scaled = lambda env: gym.wrappers.TransformReward(env, lambda r: 1e-13 * r)  # noqa: E731
+    model = MOTO(POLICY, make_vec_env("LinearQuadratic-v0", n_envs=2, wrapper_class=scaled), n_episodes=4, seed=0)
+    model.learn(2 * 4 * 50)
+    assert model.logger.name_to_value["train/kl_max"] > 0.05
 
 
 @pytest.mark.parametrize(
-    "field, value, match",
-    [("horizon", 10**9, "more than 10,000,000 numbers"), ("init_std", "1", "init_std"), ("horizon", 2.5, "horizon")],
+    "field, value, match, where",
+    [
+        ("horizon", 10**9, "more than 10,000,000 numbers", "policy_kwargs"),
+        ("init_std", "1", "init_std", "policy_kwargs"),
+        ("init_std", 1e-200, "init_std", "policy_kwargs"),
+        ("horizon", 2.5, "horizon", "policy_kwargs"),
+        ("epsilon", 1e300, "epsilon", None),  # (hyperparameters from a file bypass the constructor)
+        ("epsilon", -1.0, "epsilon", None),
+        ("epsilon", "0.1", "epsilon", None),
+        ("entropy_loss", -5.0, "entropy_loss", None),
+        ("n_reuse", 2.5, "n_reuse", None),
+        ("ridge", -1.0, "ridge", None),
+        ("n_episodes", 2.5, "n_episodes", None),
+        ("n_episodes", 2, "n_episodes >= 3", None),
+    ],
 )
-def test_crafted_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match):
+def test_crafted_checkpoints_are_refused_before_memory_is_spent(tmp_path, field, value, match, where):
     MOTO(POLICY, lq_env(), n_episodes=5, seed=0).learn(5 * 50).save(tmp_path / "model.zip")
-    refused_before_memory_is_spent(tmp_path / "model.zip", tmp_path, field, value, match)
+    refused_before_memory_is_spent(tmp_path / "model.zip", tmp_path, field, value, match, where)
 
 
 def test_policy_refuses_wrong_states_and_covers_its_horizon():
@@ -290,5 +386,16 @@ def test_policy_refuses_wrong_states_and_covers_its_horizon():
         np.testing.assert_allclose(action, np.full((2, 1), 2.0 * min(t, 2)))
     with pytest.raises(ValueError, match="state of shape"):
         policy.predict(obs, state=(np.zeros((3, 1)),))
+    for steps in (1e19, 2.7):
+        with pytest.raises(ValueError, match="whole numbers"):
+            policy.predict(obs, state=(np.full((2, 1), steps),))
+    with pytest.raises(ValueError, match="numeric observations"):
+        policy.predict(np.array([["a", "b"]]))
+    two = TimeVaryingLinearGaussianPolicy(gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-5, 5, (2,)), horizon=3)
+    two.check_laws()
+    with th.no_grad():
+        two.chol[1, 0, 1] = 5.0  # not lower-triangular: the law sampled and the law updated would differ
+    with pytest.raises(ValueError, match="law of step 1"):
+        two.check_laws()
     with pytest.raises(ValueError, match="does not fit the observation space"):
         policy.predict(np.ones((2, 3)))

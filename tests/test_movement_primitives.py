@@ -385,7 +385,7 @@ def test_predict_refuses_observations_that_do_not_fit_and_nan_actions():
         policy.predict(np.full((1, 6), np.nan, dtype=np.float32), state=state)
     bad = (np.array(state[0]),)
     bad[0][0, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN, inf or negative"):
+    with pytest.raises(ValueError, match="NaN or inf, or steps that are not whole numbers"):
         policy.predict(obs, state=bad)
 
 

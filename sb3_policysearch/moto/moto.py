@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -13,11 +14,19 @@ from sb3_policysearch.common.episode_buffer import env_time_limit
 from sb3_policysearch.common.policy_gradient import PolicyGradientAlgorithm
 from sb3_policysearch.moto.update import QuadraticValue, update_step
 from sb3_policysearch.policies.time_indexed import check_int, check_number, with_horizon
-from sb3_policysearch.policies.time_varying import TimeVaryingLinearGaussianPolicy
+from sb3_policysearch.policies.time_varying import MAX_GAIN, MAX_STD, MIN_STD, TimeVaryingLinearGaussianPolicy
 from sb3_policysearch.search.gaussian import ContextualGaussian
 from sb3_policysearch.search.utils import mixture_log_weights
 
-__all__ = ["MOTO"]
+__all__ = ["MAX_Q_FEATURES", "MAX_Q_FIT_ELEMENTS", "MOTO"]
+
+#: the most coefficients of a step's quadratic Q-function (``(n + m)(n + m + 3) / 2`` for ``n`` state and ``m``
+#: action entries: about 200 entries)
+MAX_Q_FEATURES = 20_000
+#: the most entries of one step's regression matrix (coefficients x samples; 8 bytes each, a few copies)
+MAX_Q_FIT_ELEMENTS = 50_000_000
+#: the largest magnitude a stored sample may have (the fit squares and multiplies them)
+MAX_SAMPLE_MAGNITUDE = 1e100
 
 
 class MOTO(PolicyGradientAlgorithm):
@@ -87,13 +96,8 @@ class MOTO(PolicyGradientAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
-        self.epsilon = check_number(epsilon, "epsilon (the expected-KL bound)", 0.0, 1e3, open_low=True)
-        self.entropy_loss = (
-            None if entropy_loss is None else check_number(entropy_loss, "entropy_loss", 0.0, 1e3, open_low=False)
-        )
-        self.n_reuse = check_int(n_reuse, "n_reuse", 1, 1000)
-        self.ridge = None if ridge is None else check_number(ridge, "ridge", 0.0, 1e6)
-        check_number(gamma, "gamma", 0.0, 1.0)
+        self.epsilon, self.entropy_loss, self.n_reuse, self.ridge = epsilon, entropy_loss, n_reuse, ridge
+        self._check_hyperparameters()
         #: the kept iterations: per iteration a dict of its samples and the laws that played them
         self.sample_pool: list[dict[str, np.ndarray]] = []
         #: per step, the dual's last ``(eta, omega)`` (warm starts)
@@ -115,12 +119,44 @@ class MOTO(PolicyGradientAlgorithm):
             _init_setup_model=_init_setup_model,
         )
 
+    def _check_hyperparameters(self) -> None:
+        """Check (and normalise) the hyperparameters: at construction and again when a checkpoint is loaded, whose
+        values bypass the constructor."""
+        self.epsilon = check_number(self.epsilon, "epsilon (the expected-KL bound)", 0.0, 1e3, open_low=True)
+        self.entropy_loss = (
+            None if self.entropy_loss is None else check_number(self.entropy_loss, "entropy_loss", 0.0, 1e3)
+        )
+        self.n_reuse = check_int(self.n_reuse, "n_reuse", 1, 1000)
+        self.ridge = None if self.ridge is None else check_number(self.ridge, "ridge", 0.0, 1e6)
+
     def _setup_model(self) -> None:
+        self._check_hyperparameters()
+        self.gamma = check_number(self.gamma, "gamma", 0.0, 1.0)
         horizon = self.max_episode_steps or env_time_limit(self.env)  # the policy is built for the episode length
         self.policy_kwargs = with_horizon(self.policy_kwargs, horizon, "MOTO's TimeVaryingLinearGaussianPolicy")
         super()._setup_model()
-        if self.duals is None or self.duals.shape != (self.policy.horizon, 2):
-            self.duals = np.ones((self.policy.horizon, 2))
+        policy = self.policy
+        n, m = policy.obs_dim, policy.action_dim
+        episodes = check_int(self.n_episodes, "n_episodes", 1, 10**7)
+        if episodes < n + 1:
+            raise ValueError(
+                f"MOTO needs n_episodes >= {n + 1} (the observation's {n} entries + 1): each step's state "
+                f"distribution is fitted to one iteration's states at that step; got n_episodes={episodes}"
+            )
+        features = (n + m) * (n + m + 3) // 2
+        if features > MAX_Q_FEATURES or features * episodes * self.n_reuse > MAX_Q_FIT_ELEMENTS:
+            raise ValueError(
+                f"MOTO's quadratic Q-function of {n} state and {m} action entries has {features:,} coefficients per "
+                f"step, fitted to {episodes * self.n_reuse:,} samples (n_episodes x n_reuse): more than "
+                f"{MAX_Q_FEATURES:,} coefficients or {MAX_Q_FIT_ELEMENTS:,} entries of the fit. Give the policy "
+                "fewer observation entries (a wrapper that selects them) or use fewer episodes"
+            )
+        if self.duals is None:
+            self.duals = np.ones((policy.horizon, 2))
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        self._check_state()  # a loaded model: its pool, warm starts and laws, before any rollout uses them
+        return super()._setup_learn(*args, **kwargs)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy"], []  # (no optimizer: the update is closed form)
@@ -154,6 +190,7 @@ class MOTO(PolicyGradientAlgorithm):
         assert self.duals is not None
         value: QuadraticValue | None = None
         stats: dict[str, list[float]] = {"kl": [], "entropy_loss": [], "r2": [], "eta": []}
+        skipped = reverted = 0
         for t in reversed(range(horizon)):
             rows = [np.flatnonzero(it["t"] == t) for it in pool]
             if sum(len(r) for r in rows) == 0:
@@ -171,26 +208,50 @@ class MOTO(PolicyGradientAlgorithm):
             log_q = np.stack([_law_at(it, t).log_prob(actions, states) for it in pool])
             weights = np.exp(mixture_log_weights(log_p, log_q)) * len(log_p)
             visited = batch["obs"][batch["t"] == t]
-            if len(visited) == 0:
-                visited = states
+            # too few states of this iteration at t (episodes that ended earlier) do not determine rho_t, and the
+            # KL bound would not hold the law in the directions they leave out: evaluate the step, keep its law
+            improve = len(visited) > policy.obs_dim
             result = update_step(
                 old,
                 states,
                 actions,
                 targets,
                 weights,
-                visited,
+                visited if improve else states,
                 self.epsilon,
                 self.entropy_loss,
                 self.ridge,
                 init=(float(self.duals[t, 0]), float(self.duals[t, 1])),
+                improve=improve,
             )
+            within = result.kl <= self.epsilon * (1 + 1e-3) and (
+                self.entropy_loss is None or result.entropy_loss <= self.entropy_loss * (1 + 1e-3) + 1e-12
+            )
+            diag = np.diagonal(result.law.chol)
+            finite = np.all(np.abs(result.law.gain) <= MAX_GAIN) and np.all((diag >= MIN_STD) & (diag <= MAX_STD))
+            if not (within and finite):
+                # (numerically failed: bounds broken, values that overflow, or an exploration that has collapsed)
+                # keep the old law and its value
+                result = update_step(
+                    old, states, actions, targets, weights, states, 1.0, None, self.ridge, improve=False
+                )
+                improve = False
+                reverted += 1
+            skipped += not improve
             policy.set_law(t, result.law)
             self.duals[t] = (result.eta, result.omega)
             value = result.value
             for key in stats:
                 stats[key].append(float(getattr(result, key)))
         self._n_updates += 1
+        self.logger.record("train/steps_kept", skipped)
+        if reverted:
+            warnings.warn(
+                f"MOTO kept the old law at {reverted} steps whose update failed numerically (a bound broken or an "
+                "overflow): the samples are of an extreme scale; rescale the observations or rewards",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         self.logger.record("train/kl_mean", float(np.mean(stats["kl"])))
         self.logger.record("train/kl_max", float(np.max(stats["kl"])))
         self.logger.record("train/entropy_loss_mean", float(np.mean(stats["entropy_loss"])))
@@ -216,9 +277,14 @@ class MOTO(PolicyGradientAlgorithm):
             )
         if not isinstance(self.sample_pool, list) or len(self.sample_pool) > self.n_reuse:
             raise ValueError(f"MOTO's sample pool must be a list of at most n_reuse={self.n_reuse} iterations; {fix}")
+        try:
+            policy.check_laws()
+        except ValueError as exc:
+            raise ValueError(f"{exc}; {cause}") from None
         for i, it in enumerate(self.sample_pool):
             arrays = it if isinstance(it, dict) else {}
-            size = len(arrays.get("t", ()))
+            t_array = arrays.get("t")
+            size = len(t_array) if isinstance(t_array, np.ndarray) and t_array.ndim == 1 else -1
             shapes = {
                 "obs": (size, n),
                 "actions": (size, m),
@@ -232,10 +298,16 @@ class MOTO(PolicyGradientAlgorithm):
             bad = [k for k, shape in shapes.items() if not _array_of(arrays.get(k), shape)]
             if not bad:
                 t, nxt, chol = arrays["t"], arrays["next"], arrays["chol"]
+                big = [
+                    k for k in ("obs", "actions", "rewards") if np.abs(arrays[k]).max(initial=0) > MAX_SAMPLE_MAGNITUDE
+                ]
+                bad += [f"{k} (magnitudes above {MAX_SAMPLE_MAGNITUDE:g})" for k in big]
                 if t.dtype.kind != "i" or t.min(initial=0) < 0 or t.max(initial=0) >= horizon:
                     bad.append("t (steps in [0, horizon))")
-                if nxt.dtype.kind != "i" or np.any((nxt != -1) & ((nxt <= np.arange(size)) | (nxt >= size))):
+                elif nxt.dtype.kind != "i" or np.any((nxt != -1) & ((nxt <= np.arange(size)) | (nxt >= size))):
                     bad.append("next (-1 or a later sample)")
+                elif np.any(t[nxt[nxt >= 0]] != t[nxt >= 0] + 1):
+                    bad.append("next (the sample of the next step of the same episode)")
                 if not np.all(np.diagonal(chol, axis1=1, axis2=2) > 0):
                     bad.append("chol (positive diagonals)")
             if bad:
@@ -259,6 +331,12 @@ class MOTO(PolicyGradientAlgorithm):
         nxt = np.where(same, np.arange(len(t)) + 1, -1)
         ends = np.flatnonzero(~same)
         terminated = samples.segment_terminated.cpu().numpy()[segment[ends]]
+        if t.max(initial=0) >= self.policy.horizon:
+            raise ValueError(
+                f"an episode ran past the policy's horizon {self.policy.horizon} (to step {int(t.max()) + 1}): its "
+                "later rewards would be dropped. MOTO's horizon must be the env's time limit: leave "
+                "policy_kwargs['horizon'] unset (it is read from the env) or set it to the episode length"
+            )
         early = ends[~terminated & (t[ends] + 1 < self.policy.horizon)]
         if early.size:
             raise ValueError(

@@ -127,6 +127,7 @@ def update_step(
     entropy_loss: float | None,
     ridge: float | None = 1e-6,
     init: tuple[float, float] | None = None,
+    improve: bool = True,
 ) -> StepUpdate:
     """One step's update (the module docstring's 1-5).
 
@@ -140,8 +141,36 @@ def update_step(
     :param entropy_loss: the entropy-loss bound ``gamma`` (None: none).
     :param ridge: the Q-fit's ridge penalty (relative to ``N``; None: leave-one-out).
     :param init: the previous ``(eta, omega)`` of this step (warm start).
+    :param improve: False: keep ``pi_old`` (steps 1, 2 and 5 only: ``V_t`` under the old law), for a step whose
+        visited states do not determine ``rho_t``.
     :return: the update.
+    :raises ValueError: when the fit fails numerically (states, actions or targets of extreme magnitude).
     """
+    try:
+        return _update_step(
+            old, states, actions, targets, weights, visited, epsilon, entropy_loss, ridge, init, improve
+        )
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(
+            f"MOTO's update of a step failed ({exc}): the samples' states, actions or targets are of an extreme "
+            "magnitude or degenerate; rescale the observations or rewards (e.g. VecNormalize is not applied to "
+            "MOTO's samples: scale them in a gymnasium wrapper)"
+        ) from exc
+
+
+def _update_step(
+    old: ContextualGaussian,
+    states: np.ndarray,
+    actions: np.ndarray,
+    targets: np.ndarray,
+    weights: np.ndarray,
+    visited: np.ndarray,
+    epsilon: float,
+    entropy_loss: float | None,
+    ridge: float | None,
+    init: tuple[float, float] | None,
+    improve: bool,
+) -> StepUpdate:
     m, n = old.dim, states.shape[1]
     mu_rho, chol_rho = fit_state_distribution(visited)
     psi = scipy.linalg.solve_triangular(chol_rho, (states - mu_rho).T, lower=True).T
@@ -151,12 +180,15 @@ def update_step(
     scale = float(np.sqrt(np.average((targets - offset) ** 2, weights=w)))
     points_psi = sigma_points(n)
     points = mu_rho + points_psi @ chol_rho.T  # the sigma points in state coordinates
-    if not scale > 1e-12 * max(abs(offset), 1.0):  # flat targets: nothing to learn, V_t is their value
+    if not (scale > 1e-12 * abs(offset) and scale > 1e-300):  # flat targets: nothing to learn, V_t is their value
         value = QuadraticValue(mu_rho, chol_rho, np.zeros((n, n)), np.zeros(n), offset)
         return StepUpdate(old.copy(), value, *(init or (1.0, 1.0)), 0.0, 0.0, float("nan"))
     y = (targets - offset) / scale
     model = fit_contextual_quadratic(z, psi, y, ridge, weights=w)
     r2 = r2_score(np.sqrt(w) * model(z, psi), np.sqrt(w) * y)
+    if not improve:
+        value = _expected_q(model, old, old, mu_rho, chol_rho, scale, offset)
+        return StepUpdate(old.copy(), value, *(init or (1.0, 1.0)), 0.0, 0.0, r2)
     entropy_bound = None if entropy_loss is None else 0.5 * m * (LOG_2PI + 1.0) - entropy_loss
     lin = model.lin + points_psi @ model.cross.T  # q + B psi at the sigma points
     sol = solve_more_dual(model.quad, lin, epsilon, entropy_bound, init=init)

@@ -277,6 +277,9 @@ class TimeIndexedPolicy(BasePolicy):
             obs = {k: np.asarray(v)[None] for k, v in observation.items()}
         else:
             obs = np.asarray(observation)[None]
+        arrays = list(obs.values()) if isinstance(obs, dict) else [obs]
+        if any(a.dtype.kind not in "biuf" for a in arrays):
+            raise ValueError(f"{type(self).__name__}.predict takes numeric observations, got {arrays[0].dtype}")
         n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
         if n == 0:
             raise ValueError(f"{type(self).__name__}.predict got an empty batch of observations")
@@ -319,8 +322,14 @@ class TimeIndexedPolicy(BasePolicy):
                 f"{type(self).__name__}.predict got a state of shape {rows.shape} for {n} observations; it takes "
                 f"the state its last call returned, shape ({n}, {self.state_dim}), or state=None to start episodes"
             )
-        if not (np.all(np.isfinite(rows)) and np.all(rows[:, 0] >= 0)):
-            raise ValueError(f"{type(self).__name__}.predict got a state with NaN, inf or negative steps")
+        steps = rows[:, 0]
+        if not (
+            np.all(np.isfinite(rows)) and np.all((steps >= 0) & (steps <= MAX_HORIZON) & (steps == np.round(steps)))
+        ):
+            raise ValueError(
+                f"{type(self).__name__}.predict got a state with NaN or inf, or steps that are not whole numbers in "
+                f"[0, {MAX_HORIZON:g}]: pass the state its last call returned, or state=None to start episodes"
+            )
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.shape != (n,):

@@ -21,7 +21,13 @@ from sb3_policysearch.policies.time_indexed import MAX_HORIZON, Obs, Params, Tim
 from sb3_policysearch.search.gaussian import ContextualGaussian
 from sb3_policysearch.search.linalg import LOG_2PI
 
-__all__ = ["MAX_TIME_VARYING_ENTRIES", "TimeVaryingLinearGaussianPolicy"]
+__all__ = ["MAX_GAIN", "MAX_STD", "MAX_TIME_VARYING_ENTRIES", "MIN_STD", "TimeVaryingLinearGaussianPolicy"]
+
+#: the range of the standard deviations (the diagonals of ``L_t``) a law may have: beyond it the Gaussian KLs and
+#: entropies of the update lose their precision
+MIN_STD, MAX_STD = 1e-10, 1e6
+#: the largest magnitude of a gain or offset
+MAX_GAIN = 1e12
 
 #: the most numbers the policy may hold (``horizon * m * (n + m + 1)``): bounds what a checkpoint's spaces and
 #: horizon can make it allocate
@@ -59,8 +65,12 @@ class TimeVaryingLinearGaussianPolicy(TimeIndexedPolicy):
         if use_sde:
             raise ValueError("TimeVaryingLinearGaussianPolicy has its own exploration: use_sde must be False")
         super().__init__(observation_space, action_space, horizon)  # type: ignore[arg-type]
-        self.init_std = check_number(init_std, "init_std", 0.0, 1e6, open_low=True)
+        self.init_std = check_number(init_std, "init_std", MIN_STD, MAX_STD)
         self.obs_dim = int(np.prod(observation_space.shape or (1,)))
+        if self.obs_dim < 1:
+            raise ValueError(
+                f"TimeVaryingLinearGaussianPolicy needs at least one observation entry, got {observation_space}"
+            )
         n, m, horizon_ = self.obs_dim, self.action_dim, self.horizon
         if horizon_ * m * (n + m + 1) > MAX_TIME_VARYING_ENTRIES:
             raise ValueError(
@@ -118,7 +128,8 @@ class TimeVaryingLinearGaussianPolicy(TimeIndexedPolicy):
         :return: ``(n, m)`` actions.
         """
         noise = th.randn(outputs.shape, dtype=th.float64).numpy()
-        return outputs + np.einsum("nij,nj->ni", self.chol.detach().cpu().numpy()[self.step_index(steps)], noise)
+        chol = np.tril(self.chol.detach().cpu().numpy()[self.step_index(steps)])
+        return outputs + np.einsum("nij,nj->ni", chol, noise)
 
     # ------------------------------------------------------------------ what MOTO reads and writes
     def step_index(self, steps: np.ndarray) -> np.ndarray:
@@ -163,6 +174,26 @@ class TimeVaryingLinearGaussianPolicy(TimeIndexedPolicy):
             self.gains[t] = th.as_tensor(gain[:, 1:])
             self.chol[t] = th.as_tensor(np.tril(chol))
 
+    def check_laws(self) -> None:
+        """Check every step's law (for weights that come from a file): finite gains and offsets of magnitude up to
+        ``MAX_GAIN``, lower-triangular ``L_t`` with diagonals in ``[MIN_STD, MAX_STD]``.
+
+        :raises ValueError: naming the first step that is not.
+        """
+        gains, offsets = self.gains.detach().cpu().numpy(), self.offsets.detach().cpu().numpy()
+        chol = self.chol.detach().cpu().numpy()
+        diag = np.diagonal(chol, axis1=1, axis2=2)
+        bad = ~np.isfinite(chol).all(axis=(1, 2)) | (np.abs(np.triu(chol, 1)).max(axis=(1, 2)) > 0)
+        bad |= ~((diag >= MIN_STD) & (diag <= MAX_STD)).all(axis=1)
+        bad |= ~(np.abs(gains).max(axis=(1, 2)) <= MAX_GAIN) | ~(np.abs(offsets).max(axis=1) <= MAX_GAIN)
+        if bad.any():
+            t = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"TimeVaryingLinearGaussianPolicy: the law of step {t} is not one the policy can hold (gains and "
+                f"offsets finite and at most {MAX_GAIN:g}, Cholesky factors lower-triangular with diagonals in "
+                f"[{MIN_STD:g}, {MAX_STD:g}])"
+            )
+
     def log_prob(self, obs: np.ndarray, actions: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """``log pi_t(a | s)`` of each sample at its step.
 
@@ -174,7 +205,7 @@ class TimeVaryingLinearGaussianPolicy(TimeIndexedPolicy):
         idx = self.step_index(steps)
         s = self._states(obs)
         gains, offsets = self.gains.detach().cpu().numpy(), self.offsets.detach().cpu().numpy()
-        chol = self.chol.detach().cpu().numpy()[idx]
+        chol = np.tril(self.chol.detach().cpu().numpy()[idx])
         diff = np.asarray(actions, dtype=np.float64).reshape(len(s), -1) - (
             np.einsum("nij,nj->ni", gains[idx], s) + offsets[idx]
         )
