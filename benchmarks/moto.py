@@ -1,5 +1,7 @@
-"""MOTO against the policy gradients on the linear-quadratic system (``LinearQuadratic-v0``, its defaults): episodes
-until the deterministic policy's expected return is within 1% of the Riccati optimum.
+"""MOTO against the policy gradients.
+
+``--part lq`` (the default): on the linear-quadratic system (``LinearQuadratic-v0``, its defaults), episodes until
+the deterministic policy's expected return is within 1% of the Riccati optimum.
 
 - MOTO with its time-varying linear-Gaussian policy (the zoo entry's settings);
 - our TRPO and GPOMDP with a ``LinearGaussianPolicy`` on the state plus a time feature ``t / T`` (a linear policy
@@ -10,9 +12,16 @@ Every policy here is linear in the state, so its expected return is computed exa
 (:func:`sb3_policysearch.envs.linear_policy_return`; no evaluation episodes). Writes ``results/moto_lq.md``,
 ``results/moto_lq.png`` and ``results/moto_lq.json``.
 
-Run by hand (about 15 minutes on 2 cores)::
+``--part control``: the Pendulum-v1 swing-up from rest (hanging down, the paper's setting: a time-varying linear
+policy follows one movement, so every episode starts near the same state) and Reacher-v5, MOTO against our TRPO
+and sb3-contrib's TRPO (``MlpPolicy``, the settings of ``benchmarks/trpo_comparison.py``) at equal env steps, the
+deterministic policy evaluated on 8 episodes of a separately seeded env every 10% of the budget. Writes
+``results/moto_control.md``, ``.png`` and ``.json``.
+
+Run by hand (the LQ part about 15 minutes on 2 cores, the control part about 2 hours)::
 
     OMP_NUM_THREADS=1 python benchmarks/moto.py
+    OMP_NUM_THREADS=1 python benchmarks/moto.py --part control
 """
 
 from __future__ import annotations
@@ -197,13 +206,135 @@ def render(results: list[dict[str, Any]], budget: int) -> None:
     print("\n".join(lines))
 
 
+#: task -> (env id, budget, n_envs, MOTO's settings, TRPO's settings)
+CONTROL: dict[str, tuple[str, int, int, dict[str, Any], dict[str, Any]]] = {
+    "Pendulum swing-up": (
+        "Pendulum-v1",
+        150_000,
+        2,
+        {"n_episodes": 30, "epsilon": 0.1, "entropy_loss": 0.05},
+        {"n_steps": 1024, "gamma": 0.9, "gae_lambda": 0.95},
+    ),
+    "Reacher-v5": (
+        "Reacher-v5",
+        150_000,
+        2,
+        {"n_episodes": 40, "epsilon": 0.1, "entropy_loss": 0.05},
+        {"n_steps": 1024, "gamma": 0.99, "gae_lambda": 0.95},
+    ),
+}
+CONTROL_LABELS = ("MOTO", "TRPO (ours)", "TRPO (sb3-contrib)")
+
+
+def swing_up(env: Any) -> Any:
+    """Pendulum-v1 started hanging down at rest (angle pi +- 0.1, velocity +- 0.1): the swing-up of one movement."""
+    import gymnasium as gym
+
+    class SwingUp(gym.Wrapper):
+        def reset(self, **kwargs: Any) -> Any:
+            _, info = self.env.reset(**kwargs)
+            pendulum = self.env.unwrapped
+            rng = pendulum.np_random
+            pendulum.state = np.array([np.pi + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1)])
+            angle, speed = pendulum.state
+            return np.array([np.cos(angle), np.sin(angle), speed], dtype=np.float32), info
+
+    return SwingUp(env)
+
+
+def run_control(job: tuple[str, str, int]) -> dict[str, Any]:
+    warnings.filterwarnings("ignore")
+    import torch as th
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    import sb3_policysearch as ps
+
+    th.set_num_threads(1)
+    label, task, seed = job
+    env_id, budget, n_envs, moto_kwargs, trpo_kwargs = CONTROL[task]
+    wrapper = swing_up if task.startswith("Pendulum") else None
+    env = make_vec_env(env_id, n_envs=n_envs, seed=seed, wrapper_class=wrapper)
+    eval_env = make_vec_env(env_id, n_envs=1, seed=10_000 + seed, wrapper_class=wrapper)
+    model: Any
+    if label == "MOTO":
+        model = ps.MOTO("TimeVaryingLinearGaussianPolicy", env, seed=seed, **moto_kwargs)
+    elif label == "TRPO (ours)":
+        model = ps.TRPO("MlpPolicy", env, seed=seed, **trpo_kwargs)
+    else:
+        from sb3_contrib import TRPO as ContribTRPO
+
+        model = ContribTRPO("MlpPolicy", env, seed=seed, **trpo_kwargs)
+    points: list[tuple[int, float]] = []
+    wall = 0.0
+    for target in np.linspace(0.1, 1.0, 10) * budget:
+        start = time.perf_counter()
+        model.learn(int(target) - model.num_timesteps, reset_num_timesteps=not points)
+        wall += time.perf_counter() - start
+        ret, _ = evaluate_policy(model, eval_env, n_eval_episodes=8, deterministic=True)
+        points.append((int(model.num_timesteps), float(ret)))
+    return {"label": label, "task": task, "seed": seed, "points": points, "wall": wall}
+
+
+def render_control(runs: list[dict[str, Any]], seeds: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = [
+        "# MOTO vs TRPO on nonlinear control tasks",
+        "",
+        f"{seeds} seeds, equal env steps; return = mean over 8 episodes of the deterministic policy on a separate "
+        "eval env, median [min, max] over seeds; `OMP_NUM_THREADS=1 python benchmarks/moto.py --part control`. "
+        + "; ".join(f"{t}: MOTO {c[3]}, TRPO {c[4]}, {c[2]} envs" for t, c in CONTROL.items())
+        + ".",
+        "",
+        "| task (budget) | algorithm | return at 50% | return at 100% | s per 1e5 steps |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    fig, axes = plt.subplots(1, len(CONTROL), figsize=(5 * len(CONTROL), 4))
+    for ax, task in zip(np.atleast_1d(axes), CONTROL, strict=True):
+        for color, label in zip(("C0", "C1", "C2"), CONTROL_LABELS, strict=True):
+            rs = [r for r in runs if r["task"] == task and r["label"] == label]
+            if not rs:
+                continue
+            half = np.array([r["points"][4][1] for r in rs])
+            full = np.array([r["points"][-1][1] for r in rs])
+            speed = np.median([r["wall"] / r["points"][-1][0] * 1e5 for r in rs])
+            lines.append(
+                f"| {task} ({CONTROL[task][1] // 1000}k) | {label} | {np.median(half):.1f} [{half.min():.1f}, "
+                f"{half.max():.1f}] | {np.median(full):.1f} [{full.min():.1f}, {full.max():.1f}] | {speed:.0f} |"
+            )
+            for i, r in enumerate(rs):
+                x, y = np.array(r["points"]).T
+                ax.plot(x, y, color=color, alpha=0.8, label=label if i == 0 else None)
+        ax.set_title(task)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("return")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(RESULTS / "moto_control.png", dpi=120)
+    (RESULTS / "moto_control.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--budget", type=int, default=3000, help="episodes per run")
+    parser.add_argument("--part", choices=["lq", "control"], default="lq")
+    parser.add_argument("--budget", type=int, default=3000, help="episodes per run (the LQ part)")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--render", action="store_true", help="only rewrite the table and the plot")
     args = parser.parse_args()
+    if args.part == "control":
+        control = RESULTS / "moto_control.json"
+        if not args.render:
+            jobs = [(label, task, seed) for task in CONTROL for seed in range(args.seeds) for label in CONTROL_LABELS]
+            with get_context("spawn").Pool(args.workers) as pool:
+                control.write_text(json.dumps(pool.map(run_control, jobs, chunksize=1), indent=1))
+        render_control(json.loads(control.read_text()), args.seeds)
+        return
     path = RESULTS / "moto_lq.json"
     if not args.render:
         jobs = [(label, seed, args.budget) for label in LABELS for seed in range(args.seeds)]
