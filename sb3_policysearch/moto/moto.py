@@ -192,17 +192,11 @@ class MOTO(PolicyGradientAlgorithm):
         stats: dict[str, list[float]] = {"kl": [], "entropy_loss": [], "r2": [], "eta": []}
         skipped = reverted = 0
         for t in reversed(range(horizon)):
-            rows = [np.flatnonzero(it["t"] == t) for it in pool]
-            if sum(len(r) for r in rows) == 0:
-                continue  # (no episode reached this step)
-            states = np.concatenate([it["obs"][r] for it, r in zip(pool, rows, strict=True)])
-            actions = np.concatenate([it["actions"][r] for it, r in zip(pool, rows, strict=True)])
-            targets = np.concatenate([it["rewards"][r] for it, r in zip(pool, rows, strict=True)])
-            if value is not None:
-                nxt = [it["next"][r] for it, r in zip(pool, rows, strict=True)]
-                has_next = np.concatenate([n >= 0 for n in nxt])
-                next_states = np.concatenate([it["obs"][n[n >= 0]] for it, n in zip(pool, nxt, strict=True)])
-                targets[has_next] += self.gamma * value(next_states)
+            step = _step_samples(pool, t, value, self.gamma)
+            if step is None:
+                value = None  # (no episode reached this step, nor the later ones)
+                continue
+            states, actions, targets = step
             old = policy.law(t)
             log_p = old.log_prob(actions, states)
             log_q = np.stack([_law_at(it, t).log_prob(actions, states) for it in pool])
@@ -364,6 +358,25 @@ def _array_of(value: Any, shape: tuple[int, ...]) -> bool:
         and value.dtype.kind in "iuf"
         and bool(np.all(np.isfinite(value)))
     )
+
+
+def _step_samples(
+    pool: list[dict[str, np.ndarray]], t: int, value: QuadraticValue | None, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The kept samples of step ``t``: states, actions and the targets ``r_t + gamma V_{t+1}(s_{t+1})`` (``V_{t+1}``
+    0 where the episode ended, or for ``value=None``: the last step); None where no episode reached ``t``."""
+    rows = [np.flatnonzero(it["t"] == t) for it in pool]
+    if sum(len(r) for r in rows) == 0:
+        return None
+    states = np.concatenate([it["obs"][r] for it, r in zip(pool, rows, strict=True)])
+    actions = np.concatenate([it["actions"][r] for it, r in zip(pool, rows, strict=True)])
+    targets = np.concatenate([it["rewards"][r] for it, r in zip(pool, rows, strict=True)])
+    if value is not None:
+        successors = [it["next"][r] for it, r in zip(pool, rows, strict=True)]
+        has_next = np.concatenate([n >= 0 for n in successors])
+        next_states = np.concatenate([it["obs"][n[n >= 0]] for it, n in zip(pool, successors, strict=True)])
+        targets[has_next] += gamma * value(next_states)
+    return states, actions, targets
 
 
 def _law_at(iteration: dict[str, np.ndarray], t: int) -> ContextualGaussian:
