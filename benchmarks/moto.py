@@ -16,7 +16,8 @@ Every policy here is linear in the state, so its expected return is computed exa
 policy follows one movement, so every episode starts near the same state) and Reacher-v5, MOTO against our TRPO
 and sb3-contrib's TRPO (``MlpPolicy``, the settings of ``benchmarks/trpo_comparison.py``) at equal env steps, the
 deterministic policy evaluated on 8 episodes of a separately seeded env every 10% of the budget. Writes
-``results/moto_control.md``, ``.png`` and ``.json``.
+``results/moto_control.md``, ``.png`` and ``.json`` (the JSON after every finished run: a rerun does only the
+runs it lacks).
 
 Run by hand (the LQ part about 15 minutes on 2 cores, the control part about 2 hours)::
 
@@ -327,13 +328,18 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--render", action="store_true", help="only rewrite the table and the plot")
     args = parser.parse_args()
-    if args.part == "control":
+    if args.part == "control":  # each finished run is kept at once: a run split across sessions resumes
         control = RESULTS / "moto_control.json"
+        done = json.loads(control.read_text()) if control.exists() else []
         if not args.render:
+            have = {(r["label"], r["task"], r["seed"]) for r in done}
             jobs = [(label, task, seed) for task in CONTROL for seed in range(args.seeds) for label in CONTROL_LABELS]
             with get_context("spawn").Pool(args.workers) as pool:
-                control.write_text(json.dumps(pool.map(run_control, jobs, chunksize=1), indent=1))
-        render_control(json.loads(control.read_text()), args.seeds)
+                for run in pool.imap_unordered(run_control, [j for j in jobs if j not in have], chunksize=1):
+                    done.append(run)
+                    control.write_text(json.dumps(done, indent=1))
+                    print(f"{run['task']} {run['label']} seed {run['seed']}: {run['points'][-1]}", flush=True)
+        render_control(done, args.seeds)
         return
     path = RESULTS / "moto_lq.json"
     if not args.render:
