@@ -282,6 +282,7 @@ def render_control(runs: list[dict[str, Any]], seeds: int) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     lines = [
         "# MOTO vs TRPO on nonlinear control tasks",
@@ -311,6 +312,7 @@ def render_control(runs: list[dict[str, Any]], seeds: int) -> None:
                 x, y = np.array(r["points"]).T
                 ax.plot(x, y, color=color, alpha=0.8, label=label if i == 0 else None)
         ax.set_title(task)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
         ax.set_xlabel("env steps")
         ax.set_ylabel("return")
         ax.legend()
