@@ -96,6 +96,13 @@ def test_update_reaches_the_greedy_law_when_the_bound_is_loose():
     assert result.r2 > 1 - 1e-9
 
 
+def test_a_numerically_failing_update_names_its_cause():
+    rng = np.random.default_rng(2)
+    old, states, actions, targets, _ = _quadratic_problem(rng, 2, 1)
+    with pytest.raises(ValueError, match="MOTO's update of a step failed"):
+        update_step(old, states * 1e200, actions, targets, np.ones(len(states)), states * 1e200, 0.1, None)
+
+
 def test_value_is_the_expected_q_under_the_new_law():
     rng = np.random.default_rng(1)
     old, states, actions, targets, (g_s, g_0, h) = _quadratic_problem(rng, 2, 2)

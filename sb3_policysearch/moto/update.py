@@ -27,7 +27,10 @@ Given the law ``pi_old(a | s) = N(K s + k, L L')`` of step ``t``, samples ``(s, 
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ParamSpec, TypeVar
 
 import numpy as np
 import scipy.linalg
@@ -39,6 +42,9 @@ from sb3_policysearch.search.linalg import LOG_2PI, cholesky, symmetrize
 from sb3_policysearch.search.surrogate import fit_contextual_quadratic, r2_score
 
 __all__ = ["QuadraticValue", "StepUpdate", "fit_state_distribution", "sigma_points", "update_step"]
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 @dataclass
@@ -116,6 +122,25 @@ def sigma_points(n: int) -> np.ndarray:
     return np.concatenate([eye, -eye])
 
 
+def _numerical_failures_named(update: Callable[P, R]) -> Callable[P, R]:
+    """The update with numpy's and scipy's numerical failures (a singular fit, an SVD that does not converge, NaN
+    from overflow) turned into a ValueError that names the cause and the fix."""
+
+    @functools.wraps(update)
+    def named(*args: P.args, **kwargs: P.kwargs) -> R:
+        try:
+            return update(*args, **kwargs)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise ValueError(
+                f"MOTO's update of a step failed ({exc}): the samples' states, actions or targets are of an extreme "
+                "magnitude or degenerate; rescale the observations or rewards (VecNormalize is not applied to "
+                "MOTO's samples: scale them in a gymnasium wrapper)"
+            ) from exc
+
+    return named
+
+
+@_numerical_failures_named
 def update_step(
     old: ContextualGaussian,
     states: np.ndarray,
@@ -146,31 +171,6 @@ def update_step(
     :return: the update.
     :raises ValueError: when the fit fails numerically (states, actions or targets of extreme magnitude).
     """
-    try:
-        return _update_step(
-            old, states, actions, targets, weights, visited, epsilon, entropy_loss, ridge, init, improve
-        )
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(
-            f"MOTO's update of a step failed ({exc}): the samples' states, actions or targets are of an extreme "
-            "magnitude or degenerate; rescale the observations or rewards (e.g. VecNormalize is not applied to "
-            "MOTO's samples: scale them in a gymnasium wrapper)"
-        ) from exc
-
-
-def _update_step(
-    old: ContextualGaussian,
-    states: np.ndarray,
-    actions: np.ndarray,
-    targets: np.ndarray,
-    weights: np.ndarray,
-    visited: np.ndarray,
-    epsilon: float,
-    entropy_loss: float | None,
-    ridge: float | None,
-    init: tuple[float, float] | None,
-    improve: bool,
-) -> StepUpdate:
     m, n = old.dim, states.shape[1]
     mu_rho, chol_rho = fit_state_distribution(visited)
     psi = scipy.linalg.solve_triangular(chol_rho, (states - mu_rho).T, lower=True).T
