@@ -123,5 +123,5 @@ def test_env_method_runs_once_per_copy():
 def test_bad_input_gets_clear_errors():
     with pytest.raises(ValueError, match="needs the same spaces"):
         ParameterSharingVecEnv(MixedSpaces)
-    with pytest.raises(ValueError, match="episodic search plays one candidate per slot"):
-        CEM("MlpPolicy", ParameterSharingVecEnv(spread, n_envs=1))
+    # (episodic search now plays one candidate per copy: tests/test_swarm_training.py)
+    assert CEM("MlpPolicy", ParameterSharingVecEnv(spread, n_envs=2))._parallel_candidates() == 2

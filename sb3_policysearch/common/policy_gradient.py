@@ -388,6 +388,9 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
             else:
                 idx = np.flatnonzero(active)
                 self._update_info_buffer([infos[i] for i in idx], dones[idx])
+            # a dead agent's padded slot (ParameterSharingVecEnv: infos[i]["active"] False) is no sample
+            live = np.fromiter((info.get("active", True) for info in infos), dtype=bool, count=n_envs)
+            counted = active if live.all() else active & live
             truncated = np.zeros(n_envs, dtype=bool)
             any_done = bool(dones.any())
             if any_done:
@@ -396,7 +399,7 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
             terminated = dones & ~truncated
             bootstrap = np.zeros(n_envs)
             if self.use_critic and any_done and truncated.any():
-                for i in np.flatnonzero(truncated & active):
+                for i in np.flatnonzero(truncated & counted):
                     terminal = infos[i].get("terminal_observation")
                     if terminal is not None:
                         batch = (
@@ -417,14 +420,14 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
                 values.reshape(-1) if self.use_critic else zero_values,
                 log_probs.reshape(-1),
                 self._episode_timesteps,
-                active,
+                counted,
                 dones,
                 terminated,
                 bootstrap,
             )
             self._episode_timesteps = np.where(dones, 0, self._episode_timesteps + 1)
             if episodic and any_done:
-                for i in np.flatnonzero(dones & active):
+                for i in np.flatnonzero(dones & counted):  # (a padding segment's end is no episode)
                     if n_started < n_wanted:
                         n_started += 1  # the slot's next episode counts too
                     else:

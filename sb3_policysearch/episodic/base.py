@@ -57,7 +57,7 @@ from sb3_policysearch.episodic.contexts import (
     check_context,
     predict_contextual,
 )
-from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError
+from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError, SwarmEvaluator
 from sb3_policysearch.episodic.hyperparameters import (
     apply_schedules,
     check_schedules,
@@ -345,15 +345,16 @@ class EpisodicAlgorithm(BaseAlgorithm):
     @staticmethod
     def _check_vec_env(env: VecEnv) -> None:
         wrapped: Any = env
-        if isinstance(env.unwrapped, ParameterSharingVecEnv):
-            raise ValueError(
-                "ParameterSharingVecEnv's slots are the agents of shared env copies, while episodic search plays one "
-                "candidate per slot and resets slots one by one: use an action-based algorithm (TRPO, NAC, GPOMDP, "
-                "REINFORCE) or SB3's for parameter sharing"
-            )
+        swarm = isinstance(env.unwrapped, ParameterSharingVecEnv)
         while isinstance(wrapped, VecEnvWrapper):
             # passive wrappers, and those that transform each slot's observation without state (the slot resets
             # pass through them: SB3's VecTransposeImage, which SB3 adds itself for CnnPolicy on images)
+            if swarm and not isinstance(wrapped, _PASSIVE_WRAPPERS):
+                raise ValueError(
+                    f"{type(wrapped).__name__} is not supported around a ParameterSharingVecEnv: episodic search "
+                    "resets and steps its copies directly, past the wrappers; use VecMonitor (or ActiveVecMonitor) "
+                    "only, and normalize_obs=True instead of VecNormalize"
+                )
             if not isinstance(wrapped, _PASSIVE_WRAPPERS + OBSERVATION_TRANSFORMS):
                 raise ValueError(
                     f"{type(wrapped).__name__} is not supported: episodic search resets env slots one by one "
@@ -489,18 +490,30 @@ class EpisodicAlgorithm(BaseAlgorithm):
         if spec is not None:
             n, step = spec.default_population(default, self.actor.dim, self.env.num_envs)
         else:
-            n, step = default(self.actor.dim), self.env.num_envs
+            n, step = default(self.actor.dim), self._parallel_candidates()
         n = int(np.ceil(n / step)) * step
         return n if n % 2 == 0 else n + step
+
+    def _swarm(self) -> ParameterSharingVecEnv | None:
+        """The ParameterSharingVecEnv under the training env (one candidate per copy), or None."""
+        unwrapped = None if self.env is None else self.env.unwrapped
+        return unwrapped if isinstance(unwrapped, ParameterSharingVecEnv) else None
+
+    def _parallel_candidates(self) -> int:
+        """How many candidates play at once: one per env slot, or one per copy of a ParameterSharingVecEnv."""
+        assert self.env is not None
+        swarm = self._swarm()
+        return self.env.num_envs if swarm is None else len(swarm.envs)
 
     def _make_batched(self) -> None:
         assert self.env is not None
         self.batched = BatchedActor(self.actor, self.env.num_envs)
         n_jobs = self.search.population_size * self.n_episodes
-        if n_jobs < self.env.num_envs:
+        parallel = self._parallel_candidates()
+        if n_jobs < parallel:
+            what = "env slots" if self._swarm() is None else "copies of the ParameterSharingVecEnv"
             warnings.warn(
-                f"population_size * n_episodes = {n_jobs} is smaller than the "
-                f"{self.env.num_envs} env slots: some slots stay idle",
+                f"population_size * n_episodes = {n_jobs} is smaller than the {parallel} {what}: some stay idle",
                 stacklevel=3,
             )
 
@@ -849,7 +862,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
             callback.update_locals({"self": self, **step_locals})
             return callback.on_step()
 
-        evaluator = PopulationEvaluator(
+        if self._swarm() is not None and (self.context is not None or draw_for_context):
+            raise ValueError(
+                "contextual search is not supported on a ParameterSharingVecEnv: a candidate is a whole swarm copy, "
+                "which has no single context; drop context=..."
+            )
+        evaluator_class = PopulationEvaluator if self._swarm() is None else SwarmEvaluator
+        evaluator = evaluator_class(
             env,
             batched,
             n_episodes=self.n_episodes,

@@ -51,7 +51,15 @@ from sb3_policysearch.common.vec_env import (
 )
 from sb3_policysearch.episodic.actor import BatchedActor, NonFiniteActionError
 
-__all__ = ["UNCHANGED", "ContextDraw", "Evaluation", "PopulationEvaluator", "SearchDivergedError", "job_seeds"]
+__all__ = [
+    "UNCHANGED",
+    "ContextDraw",
+    "Evaluation",
+    "PopulationEvaluator",
+    "SearchDivergedError",
+    "SwarmEvaluator",
+    "job_seeds",
+]
 
 UNCHANGED = (
     "Nothing of this generation was committed: the policy, the search distribution and the observation "
@@ -389,3 +397,117 @@ class PopulationEvaluator:
             f"{self.describe_search()}. Its candidates overflow the policy: pass on_stop='restart' to "
             "re-initialise the search when its stop() criteria fire, a smaller sigma, or normalize_obs=True"
         ) from exc
+
+
+class SwarmEvaluator(PopulationEvaluator):
+    """Plays one candidate per copy of a :class:`~sb3_policysearch.multiagent.ParameterSharingVecEnv`.
+
+    A candidate is one copy of the swarm: every agent of the copy acts with the candidate's parameters, the copy
+    is reset (with the job's seed) as a whole, and the candidate's episode return is the team return, the mean
+    over the copy's agents of their returns (a dead agent's padded steps add 0). An episode ends when its copy
+    ends (every agent done). Only the copies that play step (``step_copies``); ``count_steps`` counts agent steps
+    (the copy's live and padded slots), as the action-based algorithms count them. Arguments as
+    :class:`PopulationEvaluator`'s, with ``env`` a ``ParameterSharingVecEnv`` under passive wrappers only.
+    """
+
+    def evaluate(
+        self, thetas: np.ndarray, obs: Any, rng: np.random.Generator, draw: ContextDraw | None = None
+    ) -> Evaluation | None:
+        """Play the candidates' episodes, one copy each.
+
+        :param thetas: the candidates ``(n, dim)``.
+        :param obs: the VecEnv's current observations (copied, not changed).
+        :param rng: the episode seed generator.
+        :param draw: must be None (contextual search plays single-agent slots).
+        :return: the evaluation, or None when ``on_step`` stopped it.
+        :raises ValueError: with a contextual ``draw``.
+        """
+        if draw is not None:
+            raise ValueError("contextual search is not supported on a ParameterSharingVecEnv (a copy has no context)")
+        swarm: Any = self.env.unwrapped
+        n_copies, n_agents = len(swarm.envs), swarm.n_agents
+        n_cand = thetas.shape[0]
+        n_jobs = n_cand * self.n_episodes
+        seeds = job_seeds(rng, n_cand, self.n_episodes, self.common_random_numbers, None)
+        job_cand = np.tile(np.arange(n_cand), self.n_episodes)
+        job_returns = np.zeros(n_jobs)
+        obs = np.array(obs, copy=True)
+        copy_job = np.full(n_copies, -1)
+        ep_return = np.zeros(n_copies)
+        ep_start = np.zeros(n_copies, dtype=np.int64)
+        record = self.record_step_rewards
+        job_rewards: list[list[float]] = [[] for _ in range(n_jobs)]
+        n_steps = 0
+
+        def start(copy: int, job: int) -> None:
+            slots = swarm.copy_slots(copy)
+            first = swarm.reset_copy(copy, int(seeds[job]))
+            check_observations(first, slots=list(slots), note=UNCHANGED)
+            obs[slots.start : slots.stop] = first
+            for slot in slots:
+                self.batched.set_slot(slot, thetas[job_cand[job]])
+                self.batched.begin_episode(slot)
+            copy_job[copy] = job
+            ep_return[copy] = 0.0
+            ep_start[copy] = n_steps
+
+        step_cap = resolve_episode_step_cap(self.env, self.max_episode_steps)
+        next_job = 0
+        for copy in range(min(n_copies, n_jobs)):
+            start(copy, next_job)
+            next_job += 1
+        n_finished = 0
+        while n_finished < n_jobs:
+            playing = np.flatnonzero(copy_job >= 0)
+            live = swarm.active_slots & np.repeat(copy_job >= 0, n_agents)
+            try:
+                if self.normalizer is None:
+                    actions = self.batched.act(obs)
+                else:
+                    actions = self.batched.act(self.normalizer.normalize(obs))
+                    self.normalizer.accumulate(obs, live)
+            except NonFiniteActionError as exc:
+                self._raise_non_finite_actions(exc, np.repeat(copy_job, n_agents), job_cand, thetas)
+            obs, rewards, dones, infos = swarm.step_copies(actions, playing)
+            check_observations(obs, note=UNCHANGED)
+            check_rewards(rewards, note=UNCHANGED)
+            self.count_steps(playing.size * n_agents)
+            n_steps += 1
+            team = rewards.reshape(n_copies, n_agents).mean(axis=1)
+            ep_return += team
+            if record:
+                for copy in playing:
+                    job_rewards[copy_job[copy]].append(float(team[copy]))
+            if not self.on_step(
+                {"actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
+            ):
+                return None
+            for copy in playing:
+                if not swarm.copies_ended[copy]:
+                    if n_steps - ep_start[copy] >= step_cap:
+                        slot = swarm.copy_slots(copy).start
+                        raise endless_episode_error(
+                            slot, n_steps - int(ep_start[copy]), step_cap, self.max_episode_steps
+                        )
+                    continue
+                job_returns[copy_job[copy]] = ep_return[copy]
+                elapsed = (time.time_ns() - self.start_time) / 1e9
+                self.episodes.append({"r": float(ep_return[copy]), "l": n_steps - int(ep_start[copy]), "t": elapsed})
+                if self.successes is not None:
+                    flags = [infos[s]["is_success"] for s in swarm.copy_slots(copy) if "is_success" in infos[s]]
+                    if flags:
+                        self.successes.append(bool(np.mean(flags) >= 0.5))
+                n_finished += 1
+                if next_job < n_jobs:
+                    start(copy, next_job)
+                    next_job += 1
+                else:
+                    copy_job[copy] = -1
+        step_rewards = None
+        if record:
+            padded = np.zeros((n_jobs, max(len(r) for r in job_rewards)))
+            for job, r in enumerate(job_rewards):
+                padded[job, : len(r)] = r
+            step_rewards = padded.reshape(self.n_episodes, n_cand, -1).mean(axis=0)
+        returns = job_returns.reshape(self.n_episodes, n_cand).mean(axis=0)
+        return Evaluation(returns=returns, contexts=None, step_rewards=step_rewards, last_obs=obs)

@@ -1,5 +1,6 @@
-"""Multi-agent tasks through parameter sharing (PettingZoo ``ParallelEnv`` -> SB3 ``VecEnv``)."""
+"""Multi-agent tasks through parameter sharing (PettingZoo ``ParallelEnv`` -> SB3 ``VecEnv``), and the swarm tasks
+(:mod:`sb3_policysearch.multiagent.envs`)."""
 
-from sb3_policysearch.multiagent.parameter_sharing import ParameterSharingVecEnv
+from sb3_policysearch.multiagent.parameter_sharing import ActiveVecMonitor, ParameterSharingVecEnv
 
-__all__ = ["ParameterSharingVecEnv"]
+__all__ = ["ActiveVecMonitor", "ParameterSharingVecEnv"]

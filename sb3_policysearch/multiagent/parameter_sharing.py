@@ -9,7 +9,9 @@ sharing) and any SB3 algorithm trains it. Unlike SuperSuit's wrapper:
 - agent death: an agent that is done while its copy plays on reports ``done`` once, then *pads* its slot (zero
   observation, zero reward, ``infos[i]["active"] = False``, its actions ignored) until the copy resets; the
   padding segment ends with ``done`` (truncated) at that reset, so no reward of a live episode is ever credited
-  to padding steps.
+  to padding steps. The package's action-based algorithms leave padded steps out of their batch, and
+  :class:`ActiveVecMonitor` out of the episode statistics;
+- episodic search plays one candidate per copy (:meth:`reset_copy`, :meth:`step_copies`).
 
 What a copy returns is checked against what it declared: an agent outside ``possible_agents`` (which would get
 no slot, and keep its copy from ever resetting) and an observation of the wrong shape raise a ``ValueError``
@@ -18,15 +20,17 @@ naming the agent, the copy and the expected and actual shapes.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-__all__ = ["ParameterSharingVecEnv"]
+__all__ = ["ActiveVecMonitor", "ParameterSharingVecEnv"]
 
 
 class ParameterSharingVecEnv(VecEnv):
@@ -64,6 +68,8 @@ class ParameterSharingVecEnv(VecEnv):
         self._obs = np.zeros((self.num_envs, *obs_space.shape), dtype=obs_space.dtype)
         self._active = np.zeros(self.num_envs, dtype=bool)
         self._actions: np.ndarray | None = None
+        #: which copies ended their episode (and were reset) in the last step
+        self.copies_ended = np.zeros(n_envs, dtype=bool)
         self.render_mode = getattr(first, "render_mode", None)
 
     # ------------------------------------------------------------------ helpers
@@ -156,57 +162,111 @@ class ParameterSharingVecEnv(VecEnv):
         :return: observations, rewards, dones, infos (SB3's conventions).
         """
         assert self._actions is not None, "step_async first"
+        return self._step(range(len(self.envs)))
+
+    def step_copies(self, actions: np.ndarray, copies: Sequence[int]) -> VecEnvStepReturn:
+        """Step only some copies (the others neither step nor change): for callers that play whole copies, such as
+        episodic search with one candidate per copy, whose finished copies must not play on.
+
+        :param actions: ``(num_envs, *action_shape)`` (only the rows of the copies' slots are read).
+        :param copies: the copies to step.
+        :return: observations, rewards, dones and infos of every slot; the other copies' slots keep their
+            observations, with reward 0, not done and an empty info.
+        """
+        self._actions = np.asarray(actions)
+        return self._step(copies)
+
+    def reset_copy(self, copy: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
+        """Reset one copy.
+
+        :param copy: the copy.
+        :param seed: its reset seed.
+        :param options: its reset options.
+        :return: the observations of its slots ``(n_agents, *obs_shape)`` (also in the VecEnv's next step).
+        """
+        self._reset_copy(copy, seed, options)
+        return self._obs[self._slot(copy, 0) : self._slot(copy + 1, 0)].copy()
+
+    @property
+    def active_slots(self) -> np.ndarray:
+        """Which slots hold a live agent now (the others pad) ``(num_envs,)``, a copy."""
+        return self._active.copy()
+
+    def copy_slots(self, copy: int) -> range:
+        """The VecEnv slots of a copy's agents.
+
+        :param copy: the copy.
+        :return: its slots.
+        """
+        return range(self._slot(copy, 0), self._slot(copy + 1, 0))
+
+    def _step(self, copies: Any) -> VecEnvStepReturn:
+        assert self._actions is not None
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for copy, env in enumerate(self.envs):
-            live = {
-                agent: self._actions[self._slot(copy, k)]
-                for k, agent in enumerate(self.agents)
-                if self._active[self._slot(copy, k)]
-            }
-            obs, rew, term, trunc, info = env.step(live)
-            if not obs.keys() <= self._agent_set:
-                self._check_agents(copy, obs, "observations")
-            if not set(env.agents) <= self._agent_set:
-                self._check_agents(copy, env.agents, "env.agents")
-            for k, agent in enumerate(self.agents):
-                slot = self._slot(copy, k)
-                if agent not in live:  # padding: the agent was done earlier
-                    infos[slot]["active"] = False
-                    self._obs[slot] = 0
-                    continue
-                rewards[slot] = rew.get(agent, 0.0)
-                infos[slot] = dict(info.get(agent, {}))
-                infos[slot]["active"] = True
-                ended_t, ended_tr = bool(term.get(agent, False)), bool(trunc.get(agent, False))
-                if agent in obs:
-                    self._set_obs(copy, slot, agent, obs[agent])
-                elif not (ended_t or ended_tr):
-                    raise ValueError(f"the env returned no observation for the live agent {agent!r}")
-                if ended_t or ended_tr:
-                    dones[slot] = True
-                    infos[slot]["TimeLimit.truncated"] = ended_tr and not ended_t
-                    infos[slot]["terminal_observation"] = self._obs[slot].copy()
-                    self._active[slot] = False
-                    self._obs[slot] = 0
-            if not env.agents:  # the copy's episode is over: close the open segments, then reset
-                for k in range(self.n_agents):
-                    slot = self._slot(copy, k)
-                    if not dones[slot]:  # padding, or an agent the env removed without a flag: truncated here
-                        dones[slot] = True
-                        infos[slot]["TimeLimit.truncated"] = True
-                        infos[slot]["terminal_observation"] = self._obs[slot].copy()
-                self._reset_copy(copy, None, None)
-                continue
-            for k, agent in enumerate(self.agents):  # an agent that joins mid-episode starts a segment of its own
-                slot = self._slot(copy, k)
-                if agent in env.agents and not self._active[slot] and not dones[slot] and agent in obs:
-                    dones[slot] = True
-                    infos[slot].update({"TimeLimit.truncated": True, "terminal_observation": self._obs[slot].copy()})
-                    self._active[slot] = True
-                    self._set_obs(copy, slot, agent, obs[agent])
+        self.copies_ended = np.zeros(len(self.envs), dtype=bool)
+        for copy in copies:
+            self._step_copy(copy, rewards, dones, infos)
         return self._obs.copy(), rewards, dones, infos
+
+    def _step_copy(self, copy: int, rewards: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """Step one copy, writing its slots' rows of the outputs (``copies_ended[copy]`` when it was reset).
+
+        :param copy: the copy.
+        :param rewards: the step's rewards, all slots.
+        :param dones: the step's dones, all slots.
+        :param infos: the step's infos, all slots.
+        """
+        assert self._actions is not None
+        env = self.envs[copy]
+        live = {
+            agent: self._actions[self._slot(copy, k)]
+            for k, agent in enumerate(self.agents)
+            if self._active[self._slot(copy, k)]
+        }
+        obs, rew, term, trunc, info = env.step(live)
+        if not obs.keys() <= self._agent_set:
+            self._check_agents(copy, obs, "observations")
+        if not set(env.agents) <= self._agent_set:
+            self._check_agents(copy, env.agents, "env.agents")
+        for k, agent in enumerate(self.agents):
+            slot = self._slot(copy, k)
+            if agent not in live:  # padding: the agent was done earlier
+                infos[slot]["active"] = False
+                self._obs[slot] = 0
+                continue
+            rewards[slot] = rew.get(agent, 0.0)
+            infos[slot] = dict(info.get(agent, {}))
+            infos[slot]["active"] = True
+            ended_t, ended_tr = bool(term.get(agent, False)), bool(trunc.get(agent, False))
+            if agent in obs:
+                self._set_obs(copy, slot, agent, obs[agent])
+            elif not (ended_t or ended_tr):
+                raise ValueError(f"the env returned no observation for the live agent {agent!r}")
+            if ended_t or ended_tr:
+                dones[slot] = True
+                infos[slot]["TimeLimit.truncated"] = ended_tr and not ended_t
+                infos[slot]["terminal_observation"] = self._obs[slot].copy()
+                self._active[slot] = False
+                self._obs[slot] = 0
+        if not env.agents:  # the copy's episode is over: close the open segments, then reset
+            for k in range(self.n_agents):
+                slot = self._slot(copy, k)
+                if not dones[slot]:  # padding, or an agent the env removed without a flag: truncated here
+                    dones[slot] = True
+                    infos[slot]["TimeLimit.truncated"] = True
+                    infos[slot]["terminal_observation"] = self._obs[slot].copy()
+            self.copies_ended[copy] = True
+            self._reset_copy(copy, None, None)
+            return
+        for k, agent in enumerate(self.agents):  # an agent that joins mid-episode starts a segment of its own
+            slot = self._slot(copy, k)
+            if agent in env.agents and not self._active[slot] and not dones[slot] and agent in obs:
+                dones[slot] = True
+                infos[slot].update({"TimeLimit.truncated": True, "terminal_observation": self._obs[slot].copy()})
+                self._active[slot] = True
+                self._set_obs(copy, slot, agent, obs[agent])
 
     def close(self) -> None:
         """Close every copy."""
@@ -266,3 +326,49 @@ class ParameterSharingVecEnv(VecEnv):
         :return: the frames.
         """
         return [env.render() for env in self.envs]
+
+
+class ActiveVecMonitor(VecMonitor):
+    """SB3's ``VecMonitor`` for :class:`ParameterSharingVecEnv`: episode statistics of the live agents only.
+
+    A plain ``VecMonitor`` counts every slot's steps and logs each ``done`` as an episode, so a dead agent's padding
+    (``infos[i]["active"] == False``) shows up as episodes of return 0, and the padding steps lengthen nothing but
+    still count. This one counts only live steps and logs no episode for a padding segment; everything else
+    (``info["episode"]``, ``filename``, ``info_keywords``) is ``VecMonitor``'s.
+
+    :param venv: the VecEnv (a :class:`ParameterSharingVecEnv`, possibly wrapped).
+    :param filename: as ``VecMonitor``'s.
+    :param info_keywords: as ``VecMonitor``'s.
+    """
+
+    def __init__(self, venv: VecEnv, filename: str | None = None, info_keywords: tuple[str, ...] = ()):
+        super().__init__(venv, filename=filename, info_keywords=info_keywords)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step, counting the live agents' steps; add ``info["episode"]`` where a live agent's episode ended.
+
+        :return: observations, rewards, dones, infos.
+        """
+        obs, rewards, dones, infos = self.venv.step_wait()
+        live = np.fromiter((info.get("active", True) for info in infos), dtype=bool, count=len(infos))
+        self.episode_returns += np.where(live, rewards, 0.0).astype(np.float32)
+        self.episode_lengths += live
+        new_infos = list(infos)
+        for i in np.flatnonzero(dones):
+            if live[i]:
+                info = dict(infos[i])
+                episode_info = {
+                    "r": self.episode_returns[i],
+                    "l": self.episode_lengths[i],
+                    "t": round(time.time() - self.t_start, 6),
+                }
+                for key in self.info_keywords:
+                    episode_info[key] = info[key]
+                info["episode"] = episode_info
+                self.episode_count += 1
+                if self.results_writer:
+                    self.results_writer.write_row(episode_info)
+                new_infos[i] = info
+            self.episode_returns[i] = 0
+            self.episode_lengths[i] = 0
+        return obs, rewards, dones, new_infos

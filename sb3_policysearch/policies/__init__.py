@@ -5,6 +5,7 @@ from sb3_policysearch.policies.dmp import DMPPolicy
 from sb3_policysearch.policies.goal import GoalErrorPolicy
 from sb3_policysearch.policies.linear import LinearPolicy
 from sb3_policysearch.policies.linear_gaussian import LinearGaussianPolicy
+from sb3_policysearch.policies.mean_embedding import MeanEmbeddingExtractor
 from sb3_policysearch.policies.promp import ProMPPolicy
 from sb3_policysearch.policies.time_indexed import TimeIndexedPolicy
 from sb3_policysearch.policies.time_varying import TimeVaryingLinearGaussianPolicy
@@ -15,6 +16,7 @@ __all__ = [
     "GoalErrorPolicy",
     "LinearGaussianPolicy",
     "LinearPolicy",
+    "MeanEmbeddingExtractor",
     "ProMPPolicy",
     "TimeIndexedPolicy",
     "TimeVaryingLinearGaussianPolicy",

@@ -1,0 +1,78 @@
+"""Push (the lecture's swarm task): agents push an intruder away from a light it is drawn to.
+
+The intruder (a disc like the agents) heads straight for the light at the square's centre at ``intruder_speed``
+per step (phototaxis); the agents can only move it by pushing (collisions share the overlap equally). Team reward
+per step: the intruder's distance from the light divided by ``world_size / 2``. Observations: 3 bump sensors, what
+the agent senses of the intruder (in range, distance, bearing) and a 1-D histogram over the distances of the
+agents in range (or, with ``observation="embedding"``, the neighbour set). The intruder starts
+``0.3 world_size`` from the light, the agents uniformly in the square.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from sb3_policysearch.multiagent.envs.swarm import SwarmEnv
+
+__all__ = ["PushEnv", "parallel_env"]
+
+
+class PushEnv(SwarmEnv):
+    """Push.
+
+    :param intruder_speed: the intruder's step towards the light (None: half the agents' ``max_speed``).
+    :param kwargs: :class:`~sb3_policysearch.multiagent.envs.swarm.SwarmEnv`'s.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {**SwarmEnv.metadata, "name": "push_v0"}
+    distance_only_histogram = True
+    n_task_features = 4
+    n_extra_bodies = 1
+
+    def __init__(self, intruder_speed: float | None = None, **kwargs: Any):
+        super().__init__(**kwargs)
+        self.intruder_speed = 0.5 * self.max_speed if intruder_speed is None else float(intruder_speed)
+        if not (np.isfinite(self.intruder_speed) and self.intruder_speed >= 0):
+            raise ValueError(f"intruder_speed must be finite and >= 0, got {intruder_speed}")
+        self.light = np.full(2, 0.5 * self.world_size)
+
+    @property
+    def intruder(self) -> np.ndarray:
+        """The intruder's centre ``(2,)``."""
+        return self.position[self.n_agents]
+
+    def _place(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        position, heading = super()._place(rng)
+        phi = rng.uniform(-np.pi, np.pi)
+        position[self.n_agents] = self.light + 0.3 * self.world_size * np.array([np.cos(phi), np.sin(phi)])
+        return position, heading
+
+    def _move_bodies(self) -> np.ndarray:
+        to_light = self.light - self.intruder
+        d = float(np.linalg.norm(to_light))
+        step = to_light if d <= self.intruder_speed else to_light * (self.intruder_speed / d)
+        return (self.intruder + step)[None]
+
+    def _reward(self, actions: np.ndarray) -> float:
+        return float(np.linalg.norm(self.intruder - self.light)) / (0.5 * self.world_size)
+
+    def _task_features(self, dist: np.ndarray, bearing: np.ndarray) -> np.ndarray:
+        return self._sense(self.intruder)
+
+    def _info(self) -> dict[str, Any]:
+        return {"intruder_distance": float(np.linalg.norm(self.intruder - self.light))}
+
+    def _marks(self) -> list[tuple[np.ndarray, tuple[int, int, int], float]]:
+        return [(self.light, (250, 210, 40), 3 * self.radius)]
+
+
+def parallel_env(**kwargs: Any) -> PushEnv:
+    """Push as a PettingZoo ``ParallelEnv`` (``n_agents=...``, ``max_cycles=...``, ``render_mode=...``,
+    ``observation=...`` and the task's sizes).
+
+    :param kwargs: :class:`PushEnv`'s.
+    :return: the env.
+    """
+    return PushEnv(**kwargs)
