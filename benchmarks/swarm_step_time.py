@@ -79,6 +79,27 @@ def ours(n: int, steps: int) -> tuple[float, float]:
     return elapsed / steps, worst
 
 
+def drive_engine(
+    bodies: list[Any], heading: np.ndarray, steps: int, drive: Any, step: Any, substeps: int
+) -> tuple[float, float]:
+    """Time an engine's steps: each step, new random headings, every body's velocity set, ``substeps`` substeps.
+
+    :return: seconds per step and the largest overlap after a step (radii).
+    """
+    rng = np.random.default_rng(1)
+    worst, elapsed = 0.0, 0.0
+    for _ in range(steps):
+        heading = heading + 0.6 * rng.uniform(-1, 1, len(bodies))
+        start = time.perf_counter()
+        for body, h in zip(bodies, heading, strict=True):
+            drive(body, (SPEED / DT * np.cos(h), SPEED / DT * np.sin(h)))
+        for _ in range(substeps):
+            step()
+        elapsed += time.perf_counter() - start
+        worst = max(worst, max_overlap(np.array([tuple(b.position) for b in bodies])))
+    return elapsed / steps, worst
+
+
 def box2d(n: int, steps: int, substeps: int = 1) -> tuple[float, float] | None:
     try:
         import Box2D
@@ -96,18 +117,11 @@ def box2d(n: int, steps: int, substeps: int = 1) -> tuple[float, float] | None:
         )
         for p in position
     ]
-    rng = np.random.default_rng(1)
-    worst, elapsed = 0.0, 0.0
-    for _ in range(steps):
-        heading = heading + 0.6 * rng.uniform(-1, 1, n)
-        start = time.perf_counter()
-        for body, h in zip(bodies, heading, strict=True):
-            body.linearVelocity = (SPEED / DT * np.cos(h), SPEED / DT * np.sin(h))
-        for _ in range(substeps):
-            world.Step(DT / substeps, 8, 3)
-        elapsed += time.perf_counter() - start
-        worst = max(worst, max_overlap(np.array([tuple(b.position) for b in bodies])))
-    return elapsed / steps, worst
+
+    def drive(body: Any, velocity: tuple[float, float]) -> None:
+        body.linearVelocity = velocity
+
+    return drive_engine(bodies, heading, steps, drive, lambda: world.Step(DT / substeps, 8, 3), substeps)
 
 
 def pymunk_engine(n: int, steps: int, substeps: int = 1) -> tuple[float, float] | None:
@@ -126,18 +140,11 @@ def pymunk_engine(n: int, steps: int, substeps: int = 1) -> tuple[float, float] 
         body.position = tuple(p)
         space.add(body, pymunk.Circle(body, RADIUS))
         bodies.append(body)
-    rng = np.random.default_rng(1)
-    worst, elapsed = 0.0, 0.0
-    for _ in range(steps):
-        heading = heading + 0.6 * rng.uniform(-1, 1, n)
-        start = time.perf_counter()
-        for body, h in zip(bodies, heading, strict=True):
-            body.velocity = (SPEED / DT * np.cos(h), SPEED / DT * np.sin(h))
-        for _ in range(substeps):
-            space.step(DT / substeps)
-        elapsed += time.perf_counter() - start
-        worst = max(worst, max_overlap(np.array([tuple(b.position) for b in bodies])))
-    return elapsed / steps, worst
+
+    def drive(body: Any, velocity: tuple[float, float]) -> None:
+        body.velocity = velocity
+
+    return drive_engine(bodies, heading, steps, drive, lambda: space.step(DT / substeps), substeps)
 
 
 def training_share() -> dict[str, float]:

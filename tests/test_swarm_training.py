@@ -212,3 +212,31 @@ def test_episodic_search_refuses_contexts_and_transforming_wrappers_on_a_swarm()
         CMAES("LinearPolicy", VecNormalize(ParameterSharingVecEnv(rendezvous)))
     model = CMAES("LinearPolicy", ActiveVecMonitor(ParameterSharingVecEnv(rendezvous, n_envs=2)), population_size=4)
     assert model._parallel_candidates() == 2
+
+
+def test_a_crafted_mean_embedding_checkpoint_is_refused_before_it_is_built(tmp_path):
+    import json
+    import zipfile
+
+    from sb3_policysearch.common.checkpoint import load_checkpoint
+    from sb3_policysearch.common.safe_state import STATE_ENTRY
+    from tests.helpers import rewrite
+
+    make = lambda: rendezvous_v0.parallel_env(n_agents=4, max_cycles=20, observation="embedding")  # noqa: E731
+    kwargs = {"features_extractor_class": MeanEmbeddingExtractor, "features_extractor_kwargs": make().embedding_layout}
+    model = TRPO("MlpPolicy", ParameterSharingVecEnv(make), n_steps=16, policy_kwargs=kwargs, seed=0)
+    model.save(tmp_path / "me.zip")
+    loaded = TRPO.load(tmp_path / "me.zip")  # the round trip: the extractor is one of the package's classes
+    obs = np.asarray(ParameterSharingVecEnv(make).reset())
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    with zipfile.ZipFile(tmp_path / "me.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    extractor = document["attributes"]["policy_kwargs"]["features_extractor_kwargs"]
+    extractor["embed_arch"] = [1] * 100_000  # a module per layer: refused before even a meta build
+    rewrite(tmp_path / "me.zip", tmp_path / "layers.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match=r"declare 100\d+ layers"):
+        load_checkpoint(tmp_path / "layers.zip")
+    extractor["embed_arch"] = [64, 4096]  # wider than the weights: refused on the meta build, nothing allocated
+    rewrite(tmp_path / "me.zip", tmp_path / "wide.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match="do not fit the model"):
+        load_checkpoint(tmp_path / "wide.zip")

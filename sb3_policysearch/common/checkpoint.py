@@ -383,9 +383,13 @@ def _check_declared_model(cls: type[BaseAlgorithm], data: dict[str, Any], params
     if isinstance(layers, dict):
         widths = [w for v in layers.values() for w in (v if isinstance(v, list) else [v])]
     declared_layers = len(widths) + (kwargs.get("n_critics", 0) if type(kwargs.get("n_critics")) is int else 0)
+    extractor_kwargs = kwargs.get("features_extractor_kwargs")
+    if isinstance(extractor_kwargs, dict):  # a features extractor's layer lists (MeanEmbeddingExtractor's embed_arch)
+        declared_layers += sum(len(v) for v in extractor_kwargs.values() if isinstance(v, (list, tuple)))
     if declared_layers > len(weights):  # a module per layer: refuse before building a million of them
         raise ValueError(
-            f"the checkpoint's policy_kwargs declare {declared_layers} layers (net_arch / n_critics), and the weights "
+            f"the checkpoint's policy_kwargs declare {declared_layers} layers (net_arch / n_critics / the features "
+            "extractor's), and the weights "
             f"entry 'policy.pth' holds only {len(weights)} tensors"
         )
     if issubclass(cls, OnPolicyAlgorithm):

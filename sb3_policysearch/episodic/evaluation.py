@@ -126,6 +126,27 @@ def job_seeds(
     return rng.integers(0, 2**31 - 1, size=n_cand * n_episodes)
 
 
+def per_candidate(
+    job_returns: np.ndarray, job_rewards: list[np.ndarray] | None, n_cand: int, n_episodes: int
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Each candidate's mean over its episodes (job ``j`` is candidate ``j % n_cand``'s episode ``j // n_cand``).
+
+    :param job_returns: each job's return ``(n_cand * n_episodes,)``.
+    :param job_rewards: each job's per-step rewards (of its own length), or None.
+    :param n_cand: candidates.
+    :param n_episodes: episodes per candidate.
+    :return: the mean returns ``(n_cand,)`` and the mean per-step rewards ``(n_cand, T)`` (zeros after an episode
+        ended; None without ``job_rewards``).
+    """
+    step_rewards = None
+    if job_rewards is not None:
+        padded = np.zeros((len(job_rewards), max(len(r) for r in job_rewards)))
+        for job, r in enumerate(job_rewards):
+            padded[job, : len(r)] = r
+        step_rewards = padded.reshape(n_episodes, n_cand, -1).mean(axis=0)
+    return job_returns.reshape(n_episodes, n_cand).mean(axis=0), step_rewards
+
+
 class PopulationEvaluator:
     """Plays ``n_episodes`` episodes per candidate on a VecEnv, one candidate per env slot.
 
@@ -335,13 +356,7 @@ class PopulationEvaluator:
                     playing = np.flatnonzero(active)
             finished = None
             oldest_start = int(ep_start[active].min()) if n_active else n_steps
-        step_rewards = None
-        if record:
-            padded = np.zeros((n_jobs, max(len(r) for r in job_rewards)))
-            for job, r in enumerate(job_rewards):
-                padded[job, : len(r)] = r
-            step_rewards = padded.reshape(self.n_episodes, n_cand, -1).mean(axis=0)
-        returns = job_returns.reshape(self.n_episodes, n_cand).mean(axis=0)
+        returns, step_rewards = per_candidate(job_returns, job_rewards if record else None, n_cand, self.n_episodes)
         return Evaluation(returns=returns, contexts=contexts, step_rewards=step_rewards, last_obs=obs)
 
     def _step_playing(
@@ -503,11 +518,6 @@ class SwarmEvaluator(PopulationEvaluator):
                     next_job += 1
                 else:
                     copy_job[copy] = -1
-        step_rewards = None
-        if record:
-            padded = np.zeros((n_jobs, max(len(r) for r in job_rewards)))
-            for job, r in enumerate(job_rewards):
-                padded[job, : len(r)] = r
-            step_rewards = padded.reshape(self.n_episodes, n_cand, -1).mean(axis=0)
-        returns = job_returns.reshape(self.n_episodes, n_cand).mean(axis=0)
+        rewards_of_jobs = [np.asarray(r) for r in job_rewards] if record else None
+        returns, step_rewards = per_candidate(job_returns, rewards_of_jobs, n_cand, self.n_episodes)
         return Evaluation(returns=returns, contexts=None, step_rewards=step_rewards, last_obs=obs)
