@@ -240,3 +240,12 @@ def test_a_crafted_mean_embedding_checkpoint_is_refused_before_it_is_built(tmp_p
     rewrite(tmp_path / "me.zip", tmp_path / "wide.zip", {STATE_ENTRY: json.dumps(document).encode()})
     with pytest.raises(ValueError, match="do not fit the model"):
         load_checkpoint(tmp_path / "wide.zip")
+
+
+def test_our_algorithms_log_no_padding_episode_even_under_a_plain_vec_monitor():
+    model = TRPO("MlpPolicy", VecMonitor(ParameterSharingVecEnv(DyingAgents, n_envs=2)), n_steps=8, seed=0)
+    model.learn(16)
+    lengths = sorted(int(e["l"]) for e in model.ep_info_buffer)
+    # one rollout of 8 steps, per copy: a's 2 episodes of 4, b's 2 of 2, and no 2-step padding "episode"
+    assert lengths == [2] * 4 + [4] * 4
+    assert all(e["r"] != 0 for e in model.ep_info_buffer)

@@ -383,14 +383,15 @@ class PolicyGradientAlgorithm(OnPolicyAlgorithm):
             callback.update_locals(locals())
             if not callback.on_step():
                 return False
-            if all_active:
-                self._update_info_buffer(infos, dones)
-            else:
-                idx = np.flatnonzero(active)
-                self._update_info_buffer([infos[i] for i in idx], dones[idx])
-            # a dead agent's padded slot (ParameterSharingVecEnv: infos[i]["active"] False) is no sample
+            # a dead agent's padded slot (ParameterSharingVecEnv: infos[i]["active"] False) is no sample, and the end
+            # of its padding no episode (a plain VecMonitor logs one)
             live = np.fromiter((info.get("active", True) for info in infos), dtype=bool, count=n_envs)
             counted = active if live.all() else active & live
+            if all_active and counted is active:
+                self._update_info_buffer(infos, dones)
+            else:
+                idx = np.flatnonzero(counted)
+                self._update_info_buffer([infos[i] for i in idx], dones[idx])
             truncated = np.zeros(n_envs, dtype=bool)
             any_done = bool(dones.any())
             if any_done:
