@@ -264,3 +264,25 @@ def test_embedding_observation_layout():
     np.testing.assert_allclose(neigh[0, :5], [0.5, 1, 0, 0, 1], atol=1e-6)  # 1 ahead, turned by +90 degrees
     np.testing.assert_allclose(neigh[2, :3], [0.5, 0, 1], atol=1e-6)  # agent 3 to the left
     assert np.all(neigh[1] == 0)
+
+
+def test_sb3s_video_recorder_films_the_swarm_copies(tmp_path):
+    pytest.importorskip("moviepy")
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    from sb3_policysearch.multiagent import ParameterSharingVecEnv
+
+    make = lambda: module("edge_v0").parallel_env(n_agents=4, max_cycles=10, render_mode="rgb_array")  # noqa: E731
+    venv = ParameterSharingVecEnv(make, n_envs=2)
+    with pytest.raises(ValueError, match="call reset"):
+        make().render()
+    venv.reset()
+    frame = venv.render()
+    assert frame.shape == (800, 400, 3)  # SB3 tiles the two copies' frames
+    recorder = VecVideoRecorder(venv, str(tmp_path), record_video_trigger=lambda step: step == 0, video_length=8)
+    recorder.reset()
+    for _ in range(10):
+        recorder.step(np.zeros((venv.num_envs, 2), dtype=np.float32))
+    recorder.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000

@@ -139,6 +139,7 @@ class SwarmEnv(ParallelEnv):
         self.position = np.zeros((self.n_agents + self.n_extra_bodies, 2))
         self.heading = np.zeros(self.n_agents)
         self.steps = 0
+        self._was_reset = False
         bins = self.n_distance_bins * (1 if self.distance_only_histogram else self.n_bearing_bins)
         self._local_dim = len(BUMP_ANGLES) + self.n_task_features
         self._neighbour_dim = 5 + self.n_neighbour_task_features
@@ -188,6 +189,7 @@ class SwarmEnv(ParallelEnv):
         """
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+        self._was_reset = True
         self.steps = 0
         self.agents = list(self.possible_agents)
         position, heading = self._place(self._rng)
@@ -262,6 +264,8 @@ class SwarmEnv(ParallelEnv):
         """
         if self.render_mode is None:
             return None
+        if not self._was_reset:
+            raise ValueError("nothing to draw yet: call reset() before render()")
         return self._draw(400)
 
     def close(self) -> None:
