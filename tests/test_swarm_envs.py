@@ -286,3 +286,31 @@ def test_sb3s_video_recorder_films_the_swarm_copies(tmp_path):
     recorder.close()
     videos = list(tmp_path.glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_configurations_that_break_the_task_are_refused():
+    with pytest.raises(ValueError, match="would cover"):
+        module("edge_v0").parallel_env(n_agents=10, world_size=1.2)
+    with pytest.raises(ValueError, match="must be an int"):
+        module("edge_v0").parallel_env(n_agents=2.7)
+    with pytest.raises(ValueError, match="must be an int"):
+        module("edge_v0").parallel_env(max_cycles=float("inf"))
+    with pytest.raises(ValueError, match="at most 1e6"):
+        module("rendezvous_v0").parallel_env(world_size=1e200)
+    with pytest.raises(ValueError, match="solved before anyone moves"):
+        module("chain_v0").parallel_env(n_agents=4, comm_range=3.0)
+
+
+@pytest.mark.parametrize("n", [10, 50, 100])
+def test_starts_leave_no_overlap_and_no_capture_before_the_first_move(n):
+    for seed in range(20):
+        chain = module("chain_v0").parallel_env(n_agents=n)
+        chain.reset(seed=seed)
+        d = np.linalg.norm(chain.position[:, None] - chain.position[None], axis=-1) + np.eye(n) * 10
+        assert d.min() >= 2 * chain.radius - 1e-5
+        assert np.all(np.linalg.norm(chain.position - chain.source, axis=1) < chain.start_radius + 4 * chain.radius)
+        pursuit = module("pursuit_evasion_v0").parallel_env(n_agents=n)
+        pursuit.reset(seed=seed)
+        assert pursuit.nearest > pursuit.capture_distance + 2 * pursuit.max_speed
+        _, _, term, _, _ = pursuit.step({a: np.zeros(2) for a in pursuit.agents})
+        assert not any(term.values())

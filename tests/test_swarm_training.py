@@ -249,3 +249,34 @@ def test_our_algorithms_log_no_padding_episode_even_under_a_plain_vec_monitor():
     # one rollout of 8 steps, per copy: a's 2 episodes of 4, b's 2 of 2, and no 2-step padding "episode"
     assert lengths == [2] * 4 + [4] * 4
     assert all(e["r"] != 0 for e in model.ep_info_buffer)
+
+
+def test_copy_access_is_checked():
+    venv = ParameterSharingVecEnv(rendezvous, n_envs=2)
+    venv.reset()
+    with pytest.raises(ValueError, match="no copy"):
+        venv.reset_copy(-1)
+    with pytest.raises(ValueError, match="distinct copies"):
+        venv.step_copies(np.zeros((8, 2)), [0, 0])
+    with pytest.raises(ValueError, match="one row per slot"):
+        venv.step_copies(np.zeros((3, 2)), [0])
+
+
+def test_a_mean_embedding_policy_gets_raw_observations_in_episodic_search():
+    make = lambda: rendezvous_v0.parallel_env(n_agents=4, max_cycles=20, observation="embedding")  # noqa: E731
+    kwargs = {"features_extractor_class": MeanEmbeddingExtractor, "features_extractor_kwargs": make().embedding_layout}
+    model = CMAES("MlpPolicy", ParameterSharingVecEnv(make, n_envs=2), policy_kwargs=kwargs, seed=0)
+    assert model.obs_normalizer is None  # the mask stays 0/1
+    with pytest.raises(ValueError, match="0/1 mask"):
+        CMAES("MlpPolicy", ParameterSharingVecEnv(make), policy_kwargs=kwargs, normalize_obs=True)
+    with pytest.raises(ValueError, match="list or tuple of ints"):
+        from collections import deque
+
+        MeanEmbeddingExtractor(model.observation_space, embed_arch=deque([8]), **make().embedding_layout)
+
+
+def test_contextual_search_is_refused_on_a_swarm_at_construction():
+    from sb3_policysearch import REPS
+
+    with pytest.raises(ValueError, match="contextual search is not supported"):
+        REPS("LinearPolicy", ParameterSharingVecEnv(rendezvous), context=[0])

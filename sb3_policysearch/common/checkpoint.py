@@ -24,6 +24,7 @@ import re
 import secrets
 import warnings
 import zipfile
+from collections.abc import Sized
 from typing import Any
 
 import numpy as np
@@ -385,7 +386,9 @@ def _check_declared_model(cls: type[BaseAlgorithm], data: dict[str, Any], params
     declared_layers = len(widths) + (kwargs.get("n_critics", 0) if type(kwargs.get("n_critics")) is int else 0)
     extractor_kwargs = kwargs.get("features_extractor_kwargs")
     if isinstance(extractor_kwargs, dict):  # a features extractor's layer lists (MeanEmbeddingExtractor's embed_arch)
-        declared_layers += sum(len(v) for v in extractor_kwargs.values() if isinstance(v, (list, tuple)))
+        declared_layers += sum(
+            len(v) for v in extractor_kwargs.values() if isinstance(v, Sized) and not isinstance(v, (str, bytes, dict))
+        )
     if declared_layers > len(weights):  # a module per layer: refuse before building a million of them
         raise ValueError(
             f"the checkpoint's policy_kwargs declare {declared_layers} layers (net_arch / n_critics / the features "

@@ -294,11 +294,20 @@ class EpisodicAlgorithm(BaseAlgorithm):
         self.population_size = population_size
         self.n_episodes = int(n_episodes)
         self.common_random_numbers = bool(common_random_numbers)
+        extractor = (policy_kwargs or {}).get("features_extractor_class")
         if getattr(self.policy_class, "needs_raw_observations", False):
             if normalize_obs:
                 raise ValueError(
                     f"{self.policy_class.__name__} reads positions from the observations in the env's units: it "
                     "cannot take normalized observations (leave normalize_obs unset or False)"
+                )
+            normalize_obs = False
+        elif getattr(extractor, "needs_raw_observations", False):
+            if normalize_obs:
+                raise ValueError(
+                    f"the features extractor {getattr(extractor, '__name__', extractor)} reads a 0/1 mask from the "
+                    "observations: it cannot take normalized observations, which would shift and scale the mask "
+                    "(leave normalize_obs unset or False)"
                 )
             normalize_obs = False
         self.normalize_obs = (init_policy is None) if normalize_obs is None else bool(normalize_obs)
@@ -353,7 +362,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 raise ValueError(
                     f"{type(wrapped).__name__} is not supported around a ParameterSharingVecEnv: episodic search "
                     "resets and steps its copies directly, past the wrappers; use VecMonitor (or ActiveVecMonitor) "
-                    "only, and normalize_obs=True instead of VecNormalize"
+                    "only (and normalize_obs=True instead of VecNormalize, except with a mean-embedding extractor)"
                 )
             if not isinstance(wrapped, _PASSIVE_WRAPPERS + OBSERVATION_TRANSFORMS):
                 raise ValueError(
@@ -364,7 +373,16 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 )
             wrapped = wrapped.venv
 
+    def _check_swarm_context(self) -> None:
+        """Contextual search plays single-agent slots: refuse it on a ParameterSharingVecEnv."""
+        if self.context is not None and self._swarm() is not None:
+            raise ValueError(
+                "contextual search is not supported on a ParameterSharingVecEnv: a candidate is a whole swarm copy, "
+                "which has no single context; drop context=..."
+            )
+
     def _setup_model(self) -> None:
+        self._check_swarm_context()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         _check_observation_space(self.policy_class, self.observation_space)
@@ -526,6 +544,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         super().set_env(env, force_reset=force_reset)
         assert self.env is not None
         self._check_vec_env(self.env)
+        self._check_swarm_context()
         self._make_batched()
 
     def _excluded_save_params(self) -> list[str]:
@@ -862,11 +881,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
             callback.update_locals({"self": self, **step_locals})
             return callback.on_step()
 
-        if self._swarm() is not None and (self.context is not None or draw_for_context):
-            raise ValueError(
-                "contextual search is not supported on a ParameterSharingVecEnv: a candidate is a whole swarm copy, "
-                "which has no single context; drop context=..."
-            )
+        self._check_swarm_context()
         evaluator_class = PopulationEvaluator if self._swarm() is None else SwarmEvaluator
         evaluator = evaluator_class(
             env,

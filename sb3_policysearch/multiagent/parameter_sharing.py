@@ -173,8 +173,14 @@ class ParameterSharingVecEnv(VecEnv):
         :return: observations, rewards, dones and infos of every slot; the other copies' slots keep their
             observations, with reward 0, not done and an empty info.
         """
-        self._actions = np.asarray(actions)
-        return self._step(copies)
+        chosen = [int(c) for c in copies]
+        if len(set(chosen)) != len(chosen) or not all(0 <= c < len(self.envs) for c in chosen):
+            raise ValueError(f"copies must be distinct copies in [0, {len(self.envs)}), got {list(copies)[:10]}")
+        actions = np.asarray(actions)
+        if actions.shape[:1] != (self.num_envs,):
+            raise ValueError(f"actions need one row per slot ({self.num_envs}), got shape {actions.shape}")
+        self._actions = actions
+        return self._step(chosen)
 
     def reset_copy(self, copy: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
         """Reset one copy.
@@ -184,8 +190,9 @@ class ParameterSharingVecEnv(VecEnv):
         :param options: its reset options.
         :return: the observations of its slots ``(n_agents, *obs_shape)`` (also in the VecEnv's next step).
         """
+        slots = self.copy_slots(copy)
         self._reset_copy(copy, seed, options)
-        return self._obs[self._slot(copy, 0) : self._slot(copy + 1, 0)].copy()
+        return self._obs[slots.start : slots.stop].copy()
 
     @property
     def active_slots(self) -> np.ndarray:
@@ -197,7 +204,10 @@ class ParameterSharingVecEnv(VecEnv):
 
         :param copy: the copy.
         :return: its slots.
+        :raises ValueError: for a copy that does not exist.
         """
+        if not 0 <= int(copy) < len(self.envs):
+            raise ValueError(f"there is no copy {copy}: the copies are 0 to {len(self.envs) - 1}")
         return range(self._slot(copy, 0), self._slot(copy + 1, 0))
 
     def _step(self, copies: Any) -> VecEnvStepReturn:

@@ -23,6 +23,9 @@ from torch import nn
 
 __all__ = ["MeanEmbeddingExtractor"]
 
+#: the most encoder layers (a bound on what a checkpoint's kwargs can make it build)
+_MAX_LAYERS = 32
+
 
 class MeanEmbeddingExtractor(BaseFeaturesExtractor):
     """``[local, masked mean of phi(neighbour)]`` from ``[local | neighbours | mask]`` observations.
@@ -34,7 +37,13 @@ class MeanEmbeddingExtractor(BaseFeaturesExtractor):
     :param embed_arch: the encoder's layer sizes (its last is the embedding's size).
     :param activation_fn: the encoder's activation.
     :raises ValueError: when the space is not a flat Box of that size, or a size is not positive.
+
+    The mask must reach it as 0/1: do not normalise these observations (``VecNormalize`` would shift and scale
+    the mask; the episodic algorithms leave ``normalize_obs`` off with this extractor and refuse it when asked).
     """
+
+    #: the episodic engine's normalize_obs would shift and scale the mask
+    needs_raw_observations = True
 
     def __init__(
         self,
@@ -50,6 +59,10 @@ class MeanEmbeddingExtractor(BaseFeaturesExtractor):
                 f"MeanEmbeddingExtractor needs a flat Box observation space, got {observation_space}: use a swarm env "
                 "with observation='embedding'"
             )
+        if not isinstance(embed_arch, (list, tuple)) or not all(type(w) is int for w in embed_arch):
+            raise ValueError(f"embed_arch must be a list or tuple of ints, got {embed_arch!r}")
+        if len(embed_arch) > _MAX_LAYERS:
+            raise ValueError(f"embed_arch has {len(embed_arch)} layers; at most {_MAX_LAYERS}")
         if local_dim < 0 or neighbour_dim < 1 or n_neighbours < 1 or not embed_arch or min(embed_arch) < 1:
             raise ValueError(
                 f"need local_dim >= 0, neighbour_dim >= 1, n_neighbours >= 1 and positive embed_arch sizes, got "

@@ -1,6 +1,7 @@
 """Chain (the lecture's swarm task): agents start at a source and bridge it to a sink, keeping the links up.
 
-A source and a sink lie on the square's middle line, ``0.7 world_size`` apart (further than ``comm_range``);
+A source and a sink lie on the square's middle line, at ``0.15`` and ``0.85 world_size`` (the source further in when
+the agents' start disc around it would cross the wall), further apart than ``comm_range``;
 agents (and the source and the sink) are linked when closer than ``comm_range``. Team reward per step: 1 while a
 chain of links joins the source to the sink, else ``-gap / |sink - source|``, ``gap`` being how much the
 shortest jump between the agents linked to the source and those linked to the sink exceeds ``comm_range``.
@@ -40,13 +41,22 @@ class ChainEnv(SwarmEnv):
     def __init__(self, **kwargs: Any):
         super().__init__(**kwargs)
         size = self.world_size
-        self.source = np.array([0.15 * size, 0.5 * size])
+        #: the agents start in a disc around the source that they fill to 40 %; the source sits far enough from the
+        #: wall for the disc to fit
+        self.start_radius = self.radius * np.sqrt(self.n_agents / 0.4)
+        x = max(0.15 * size, self.start_radius + self.radius)
+        self.source = np.array([x, 0.5 * size])
         self.sink = np.array([0.85 * size, 0.5 * size])
+        distance = float(self.sink[0] - self.source[0])
+        if distance <= self.comm_range:
+            raise ValueError(
+                f"the source and the sink are {distance:.3g} apart, within comm_range {self.comm_range:g}: the task "
+                "would be solved before anyone moves. Pass a larger world_size or a smaller comm_range"
+            )
 
     def _place(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         n = self.n_agents
-        spread = self.radius * np.sqrt(n / 0.4)  # a disc the agents fill to 40 %
-        r = spread * np.sqrt(rng.uniform(size=n))
+        r = self.start_radius * np.sqrt(rng.uniform(size=n))
         phi = rng.uniform(-np.pi, np.pi, size=n)
         position = self.source[None] + np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
         return position, rng.uniform(-np.pi, np.pi, size=n)

@@ -18,10 +18,12 @@ so a step of 100 agents costs a few ``(100, 100)`` array operations.
 Why numpy rather than Box2D or pymunk (``benchmarks/results/swarm_step_time.md``): correctness first. Agents are
 velocity-controlled robots, so an engine sees a new velocity every step; Box2D and pymunk resolve contacts softly
 and then leave discs overlapping by 1.2 to 1.9 radii after a step (they pass through each other), and by 5 to 13 %
-(Box2D) or 55 % (pymunk) of a radius with 10 substeps, while the projection here leaves less than ``1e-5`` radii
-and is exact in the cases tested by hand (``tests/test_swarm_envs.py``). It costs more: 2 to 9 times Box2D's time
-with substeps. But the physics is about 5 % of a TRPO run's time on Edge with 10 agents (the rest: sensors,
-PettingZoo's dicts and the learner), so a faster engine would save little; and it needs no extra dependency.
+(Box2D) or 55 % (pymunk) of a radius with 10 substeps, while the projection here leaves less than ``1e-5`` radii in
+those scenes (a jam of tens of discs pressed into a corner can keep a few hundredths of a radius when the iteration
+cap is reached) and is exact in the cases tested by hand (``tests/test_swarm_envs.py``). It costs more: 2 to 9 times
+Box2D's time with substeps. But the physics is about 5 % of a TRPO run's time on Edge with 10 agents (the rest:
+sensors, PettingZoo's dicts and the learner), so a faster engine would save little; and it needs no extra
+dependency.
 """
 
 from __future__ import annotations
@@ -72,13 +74,14 @@ def resolve_collisions(
 ) -> np.ndarray:
     """Remove the overlaps of equal discs with each other and with the walls of the square ``[0, size]^2``.
 
-    Jacobi projection: in each iteration every overlapping pair ``(i, j)`` with overlap
-    ``o = 2 radius - |p_j - p_i|`` moves apart along ``n = (p_j - p_i) / |p_j - p_i|``, ``p_i -= o n / 2`` and
-    ``p_j += o n / 2`` (a disc that is not movable stays, and the other takes the whole ``o``); the displacements of
-    all pairs are summed, then every disc is clamped to ``[radius, size - radius]``. Iterations stop once no
-    overlap exceeds ``tolerance``. They run over the pairs closer than two diameters (found with one
-    ``(n, n)`` distance matrix); a final check over all pairs starts another round if the projection made new
-    contacts. Coincident centres are separated along a direction fixed by the pair's indices.
+    Jacobi projection: in each iteration every overlapping pair ``(i, j)`` with overlap ``o = 2 radius - |p_j -
+    p_i|`` moves apart along ``n = (p_j - p_i) / |p_j - p_i|``, ``p_i -= o n / 2`` and ``p_j += o n / 2`` (a disc
+    that is not movable stays, and the other takes the whole ``o``); the displacements of all pairs are summed, then
+    every disc is clamped to ``[radius, size - radius]``. Iterations stop once no overlap exceeds ``tolerance``, or
+    after ``max_iterations`` (then a jam of many discs pressed together can keep small overlaps: 0.03 radii for 100
+    discs driven into a corner). They run over the pairs closer than two diameters (found with one ``(n, n)``
+    distance matrix); a final check over all pairs starts another round if the projection made new contacts.
+    Coincident centres are separated along a direction fixed by the pair's indices.
 
     :param position: ``(n, 2)`` centres (not changed).
     :param radius: the discs' radius.

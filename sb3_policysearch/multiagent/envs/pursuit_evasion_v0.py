@@ -7,7 +7,8 @@ the pursuers within ``comm_range`` (each weighted by ``1 / distance``) and away 
 step: ``-(distance from the evader to the nearest pursuer) / world_size``. Observations: 3 bump sensors, what the
 agent senses of the evader (in range, distance, bearing) and a 2-D histogram over distance and bearing of the
 pursuers in range (or, with ``observation="embedding"``, the neighbour set). Everyone starts uniformly in the
-square, the evader out of reach.
+square, every pursuer at least ``capture distance + 2 (max_speed + evader_speed)`` from the evader (redrawn until
+so).
 """
 
 from __future__ import annotations
@@ -50,14 +51,14 @@ class PursuitEvasionEnv(SwarmEnv):
 
     def _place(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         position, heading = super()._place(rng)
-        for _ in range(100):  # the evader starts out of reach (nearly always at the first draw)
-            if (
-                np.linalg.norm(position[: self.n_agents] - position[self.n_agents], axis=1).min()
-                > 2 * self.comm_range / 3
-            ):
-                break
-            position[self.n_agents] = rng.uniform(self.radius, self.world_size - self.radius, size=2)
-        return position, heading
+        # no capture before the first move: every pursuer starts at least two steps beyond the capture distance
+        safe = self.capture_distance + 2 * (self.max_speed + self.evader_speed)
+        for _ in range(1000):
+            close = np.linalg.norm(position[: self.n_agents] - position[self.n_agents], axis=1) < safe
+            if not close.any():
+                return position, heading
+            position[np.flatnonzero(close)] = rng.uniform(self.radius, self.world_size - self.radius, (close.sum(), 2))
+        raise ValueError("no start found with every pursuer out of reach of the evader: use a larger world_size")
 
     def _move_bodies(self) -> np.ndarray:
         e = self.evader

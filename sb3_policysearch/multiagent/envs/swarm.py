@@ -96,6 +96,9 @@ class SwarmEnv(ParallelEnv):
         n_distance_bins: int = 4,
         n_bearing_bins: int = 8,
     ):
+        for name, value in (("n_agents", n_agents), ("max_cycles", max_cycles)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an int, got {value!r}")
         if not 2 <= int(n_agents) <= 1000:
             raise ValueError(f"n_agents must lie in [2, 1000] (the tasks are meant for 4 to 100), got {n_agents}")
         if observation not in OBSERVATION_MODES:
@@ -128,11 +131,16 @@ class SwarmEnv(ParallelEnv):
             "n_distance_bins": self.n_distance_bins,
             "n_bearing_bins": self.n_bearing_bins,
         }
-        bad = {k: v for k, v in sizes.items() if not (np.isfinite(v) and v > 0)}
+        bad = {k: v for k, v in sizes.items() if not (np.isfinite(v) and 0 < v <= 1e6)}
         if bad:
-            raise ValueError(f"these sizes must be positive and finite: {bad}")
-        if self.world_size <= 4 * self.radius:
-            raise ValueError(f"world_size {self.world_size} leaves no room for discs of radius {self.radius}")
+            raise ValueError(f"these sizes must be positive and at most 1e6: {bad}")
+        cover = (self.n_agents + self.n_extra_bodies) * np.pi * self.radius**2 / self.world_size**2
+        if cover > 0.5:
+            raise ValueError(
+                f"{self.n_agents + self.n_extra_bodies} discs of radius {self.radius} would cover {100 * cover:.0f} % "
+                f"of the {self.world_size:g} x {self.world_size:g} square (at most 50 %, so that they can move): "
+                "pass a larger world_size (or None, the default for the agent count)"
+            )
         self.possible_agents = [f"agent_{i}" for i in range(self.n_agents)]
         self.agents: list[str] = []
         self._rng = np.random.default_rng()
@@ -193,7 +201,8 @@ class SwarmEnv(ParallelEnv):
         self.steps = 0
         self.agents = list(self.possible_agents)
         position, heading = self._place(self._rng)
-        self.position = physics.resolve_collisions(position, self.radius, self.world_size)
+        # (a random start can be dense: more iterations than a step's, once per episode)
+        self.position = physics.resolve_collisions(position, self.radius, self.world_size, max_iterations=2000)
         self.heading = heading
         self._on_reset()
         self._after_move()
