@@ -222,6 +222,9 @@ def test_push_intruder_heads_for_the_light_and_is_pushed_away():
     env.step({a: (np.array([1.0, 0.0]) if a == "agent_3" else np.zeros(2)) for a in env.agents})
     np.testing.assert_allclose(env.intruder, [6.55, 5.0], atol=1e-6)
     np.testing.assert_allclose(env.position[3], [6.05, 5.0], atol=1e-6)
+    # agent 3 (facing +x, at 6.05) senses the intruder 0.5 ahead and the light 1.05 behind it
+    feats = env._task_features(None, None)[3]
+    np.testing.assert_allclose(feats, [1, 0.5 / 2.5, 1, 0, 1.05 / 5.0, -1, 0], atol=1e-6)
 
 
 def test_rendezvous_reward_is_the_mean_distance():

@@ -3,8 +3,9 @@
 The intruder (a disc like the agents) heads straight for the light at the square's centre at ``intruder_speed``
 per step (phototaxis); the agents can only move it by pushing (collisions share the overlap equally). Team reward
 per step: the intruder's distance from the light divided by ``world_size / 2``. Observations: 3 bump sensors, what
-the agent senses of the intruder (in range, distance, bearing) and a 1-D histogram over the distances of the
-agents in range (or, with ``observation="embedding"``, the neighbour set). The intruder starts
+the agent senses of the intruder (in range, distance, bearing), its light sensor (its distance to the light over
+``world_size / 2``, at most 1, and the light's bearing: without it "away from the light" is unobservable) and a
+1-D histogram over the distances of the agents in range (or, with ``observation="embedding"``, the neighbour set). The intruder starts
 ``0.3 world_size`` from the light, the agents uniformly in the square.
 """
 
@@ -28,7 +29,7 @@ class PushEnv(SwarmEnv):
 
     metadata: ClassVar[dict[str, Any]] = {**SwarmEnv.metadata, "name": "push_v0"}
     distance_only_histogram = True
-    n_task_features = 4
+    n_task_features = 7
     n_extra_bodies = 1
 
     def __init__(self, intruder_speed: float | None = None, **kwargs: Any):
@@ -59,7 +60,11 @@ class PushEnv(SwarmEnv):
         return float(np.linalg.norm(self.intruder - self.light)) / (0.5 * self.world_size)
 
     def _task_features(self, dist: np.ndarray, bearing: np.ndarray) -> np.ndarray:
-        return self._sense(self.intruder)
+        to_light = self.light[None] - self.position[: self.n_agents]
+        d = np.linalg.norm(to_light, axis=1)
+        angle = np.arctan2(to_light[:, 1], to_light[:, 0]) - self.heading
+        light = np.stack([np.minimum(d / (0.5 * self.world_size), 1.0), np.cos(angle), np.sin(angle)], axis=1)
+        return np.concatenate([self._sense(self.intruder), light], axis=1)
 
     def _info(self) -> dict[str, Any]:
         return {"intruder_distance": float(np.linalg.norm(self.intruder - self.light))}
