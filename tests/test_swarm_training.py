@@ -280,3 +280,39 @@ def test_contextual_search_is_refused_on_a_swarm_at_construction():
 
     with pytest.raises(ValueError, match="contextual search is not supported"):
         REPS("LinearPolicy", ParameterSharingVecEnv(rendezvous), context=[0])
+
+
+def test_sb3s_ppo_leaves_padded_steps_out_with_the_active_buffer(tmp_path):
+    from stable_baselines3 import PPO
+
+    from sb3_policysearch.multiagent import ActiveRolloutBuffer, PaddingMaskCallback
+
+    env = ParameterSharingVecEnv(DyingAgents, n_envs=2)
+    model = PPO("MlpPolicy", env, n_steps=8, batch_size=5, n_epochs=1, rollout_buffer_class=ActiveRolloutBuffer, seed=0)
+    seen = []
+    original = model.rollout_buffer._get_samples
+
+    def spy(batch_inds, env=None):
+        seen.append(np.array(batch_inds))
+        return original(batch_inds, env)
+
+    model.rollout_buffer._get_samples = spy
+    model.learn(32, callback=PaddingMaskCallback())
+    rows = np.concatenate(seen)
+    buffer = model.rollout_buffer
+    # per copy: a's 8 steps and b's 4 live ones (b pads at each copy episode's steps 3 and 4)
+    assert len(rows) == len(set(rows.tolist())) == 2 * (8 + 4)
+    assert all(len(batch) <= 5 for batch in seen)
+    flat_obs = buffer.observations.reshape(len(buffer.observations), -1)  # (flattened by get)
+    assert not (flat_obs[rows] == 0).all(axis=1).any()  # no padding (zero) observation was trained on
+    padded = np.setdiff1d(np.arange(len(flat_obs)), rows)
+    assert len(padded) == 2 * 4 and (flat_obs[padded] == 0).all()
+    # the buffer class survives the package's pickle-free load of SB3's zip
+    from sb3_policysearch.common.checkpoint import load_checkpoint
+
+    model.save(tmp_path / "ppo.zip")
+    assert load_checkpoint(tmp_path / "ppo.zip", algo="ppo").rollout_buffer_class is ActiveRolloutBuffer
+    # without the callback the buffer refuses to hand out unmarked rows
+    fresh = PPO("MlpPolicy", env, n_steps=8, rollout_buffer_class=ActiveRolloutBuffer, seed=0)
+    with pytest.raises(ValueError, match="PaddingMaskCallback"):
+        fresh.learn(32)

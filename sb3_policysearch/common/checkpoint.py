@@ -46,6 +46,7 @@ from stable_baselines3.common.utils import (
 )
 from torch.overrides import TorchFunctionMode
 
+from sb3_policysearch.common.padding import ActiveRolloutBuffer
 from sb3_policysearch.common.safe_state import (
     FORMAT,
     FORMAT_VERSION,
@@ -435,7 +436,7 @@ _SB3_TRAINING_ONLY = frozenset(
     }
 )
 _SB3_BUFFERS = {
-    "rollout_buffer_class": (RolloutBuffer, DictRolloutBuffer),
+    "rollout_buffer_class": (RolloutBuffer, DictRolloutBuffer, ActiveRolloutBuffer),
     "replay_buffer_class": (ReplayBuffer, DictReplayBuffer),
 }
 _SB3_SCHEDULES = ("learning_rate", "clip_range", "clip_range_vf")

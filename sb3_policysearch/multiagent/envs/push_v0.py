@@ -1,12 +1,12 @@
 """Push (the lecture's swarm task): agents push an intruder away from a light it is drawn to.
 
-The intruder (a disc like the agents) heads straight for the light at the square's centre at ``intruder_speed``
-per step (phototaxis); the agents can only move it by pushing (collisions share the overlap equally). Team reward
-per step: the intruder's distance from the light divided by ``world_size / 2``. Observations: 3 bump sensors, what
-the agent senses of the intruder (in range, distance, bearing), its light sensor (its distance to the light over
-``world_size / 2``, at most 1, and the light's bearing: without it "away from the light" is unobservable) and a
-1-D histogram over the distances of the agents in range (or, with ``observation="embedding"``, the neighbour set). The intruder starts
-``0.3 world_size`` from the light, the agents uniformly in the square.
+The intruder (a disc like the agents) heads straight for the light at the square's centre at ``intruder_speed`` per
+step (phototaxis); the agents can only move it by pushing (collisions share the overlap equally). Team reward per
+step: the intruder's distance from the light divided by ``world_size / 2``. Observations: 3 bump sensors, what the
+agent senses of the intruder (in range, distance, bearing), its light sensor (its distance to the light over
+``world_size / 2``, at most 1, and the light's bearing: without it "away from the light" is unobservable) and a 1-D
+histogram over the distances of the agents in range (or, with ``observation="embedding"``, the neighbour set). The
+intruder starts ``0.3 world_size`` from the light, the agents uniformly in the square.
 """
 
 from __future__ import annotations
