@@ -16,7 +16,7 @@ from sb3_policysearch.common.episode_buffer import EpisodeRolloutBuffer
 from sb3_policysearch.multiagent import ActiveVecMonitor, ParameterSharingVecEnv
 from sb3_policysearch.multiagent.envs import rendezvous_v0
 from sb3_policysearch.policies import MeanEmbeddingExtractor
-from tests.test_multiagent import DyingAgents
+from tests.multiagent_envs import DyingAgents
 
 COPY_EPISODE = 4  # DyingAgents: "b" terminates at the copy's step 2, the copy is truncated at step 4
 
