@@ -491,13 +491,13 @@ class SwarmEvaluator(PopulationEvaluator):
             team = rewards.reshape(n_copies, n_agents).mean(axis=1)
             ep_return += team
             if record:
-                for copy in playing:
+                for copy in playing.tolist():
                     job_rewards[copy_job[copy]].append(float(team[copy]))
             if not self.on_step(
                 {"actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
             ):
                 return None
-            for copy in playing:
+            for copy in playing.tolist():
                 if not swarm.copies_ended[copy]:
                     if n_steps - ep_start[copy] >= step_cap:
                         slot = swarm.copy_slots(copy).start
