@@ -13,7 +13,9 @@ Each cell (task, method, observation, seed) trains on ``ParameterSharingVecEnv``
 - ``random``: uniform random actions (the floor), evaluated once.
 
 With ``observation="embedding"``, TRPO and PPO use :class:`~sb3_policysearch.policies.MeanEmbeddingExtractor`
-(encoder 64-64) before their heads. Steps are agent steps (one per agent per env step), as SB3 counts the slots.
+(encoder 64-64) before their heads, one for the actor and one for the critic (``share_features_extractor=False``:
+TRPO's trust-region step moves the actor's parameters only, and would leave a shared encoder to the critic).
+Steps are agent steps (one per agent per env step), as SB3 counts the slots.
 
     OMP_NUM_THREADS=1 python benchmarks/swarm.py --task edge --method trpo --observation histogram --seed 0
     OMP_NUM_THREADS=1 python benchmarks/swarm.py --render
@@ -78,6 +80,8 @@ def make_model(task: str, method: str, observation: str, seed: int) -> Any:
         policy_kwargs = {
             "features_extractor_class": MeanEmbeddingExtractor,
             "features_extractor_kwargs": make().embedding_layout,
+            # the actor's own encoder: TRPO's step moves the actor only and leaves a shared extractor to the critic
+            "share_features_extractor": False,
         }
     if method == "trpo":
         return TRPO("MlpPolicy", venv, n_steps=128, seed=seed, policy_kwargs=policy_kwargs)
