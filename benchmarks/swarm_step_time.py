@@ -217,8 +217,9 @@ def render(out: dict[str, Any]) -> None:
     lines = [
         "# Swarm tasks: step time against the agent count",
         "",
-        f"`OMP_NUM_THREADS=1 python benchmarks/swarm_step_time.py --steps {out['steps']}` on one CPU core (a second "
-        "core ran a benchmark beside it); random actions.",
+        f"`OMP_NUM_THREADS=1 python benchmarks/swarm_step_time.py --steps {out['steps']}` on one CPU core, with "
+        "other benchmarks running beside it on the 2 cores (times are inflated; ratios within the run compare); "
+        "random actions.",
         "",
         "## One env step (ms), all agents: physics, sensors, observations, reward",
         "",
