@@ -178,9 +178,11 @@ def test_edge_counts_edges_and_crowding():
     env = module("edge_v0").parallel_env(n_agents=4, world_size=10.0)
     env.reset(seed=0)
     env.position = np.array([[1.0, 1.0], [2.2, 1.0], [1.0, 2.3], [8.0, 8.0]])  # edges 0-1 (1.2), 0-2 (1.3)
+    env._measure()
     env._after_move()
     assert env._reward(np.zeros((4, 2))) == pytest.approx(2 / 4)
     env.position[3] = [1.6, 1.2]  # now 0.63 from 0 (crowded) and 0.63 from 1 (crowded), 1.28 from 2 (edge)
+    env._measure()
     env._after_move()
     edges, crowded = env._info()["edges"], env._info()["crowded"]
     assert (edges, crowded) == (3, 2)
@@ -192,6 +194,7 @@ def test_chain_reward_is_one_once_linked_and_the_gap_before():
     env.reset(seed=0)
     assert np.allclose(env.source, [1.5, 5.0]) and np.allclose(env.sink, [8.5, 5.0])
     env.position = np.array([[3.0, 5.0], [4.9, 5.0], [6.8, 5.0], [1.0, 1.0]])  # source-0-1-2-sink: 1.5, 1.9, 1.9, 1.7
+    env._measure()
     env._after_move()
     assert env.connected and env._reward(np.zeros((4, 2))) == 1.0
     feats = env._task_features(None, None)
@@ -199,6 +202,7 @@ def test_chain_reward_is_one_once_linked_and_the_gap_before():
     np.testing.assert_allclose(feats[:3, 1] * 5, [3, 2, 1])
     assert feats[3, 0] == feats[3, 1] == 1.0  # agent 3 reaches neither
     env.position[1] = [4.9, 7.0]  # the chain breaks: the source's side reaches agent 0 (3.0), the sink's agent 2
+    env._measure()
     env._after_move()
     gap = np.linalg.norm(np.array([6.8, 5.0]) - np.array([3.0, 5.0])) - 2.0
     assert not env.connected and env.gap == pytest.approx(gap)
@@ -231,6 +235,7 @@ def test_rendezvous_reward_is_the_mean_distance():
     env = module("rendezvous_v0").parallel_env(n_agents=3, world_size=10.0, action_cost=0.5)
     env.reset(seed=0)
     env.position = np.array([[1.0, 1.0], [4.0, 1.0], [1.0, 5.0]])  # distances 3, 4, 5
+    env._measure()
     env._after_move()
     a = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
     assert env._reward(a) == pytest.approx(-4.0 / 10.0 - 0.5 / 3)
@@ -259,6 +264,7 @@ def test_embedding_observation_layout():
     env.reset(seed=0)
     env.position = np.array([[3.0, 5.0], [4.0, 5.0], [9.0, 9.0], [3.0, 6.0], [3.0, 3.5]])
     env.heading = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0])
+    env._measure()
     env._after_move()
     obs = env._observe()[0]
     neigh = obs[13 : 13 + 4 * 7].reshape(4, 7)

@@ -36,10 +36,8 @@ class EdgeEnv(SwarmEnv):
         self.edge_min, self.edge_max, self.too_close = float(edge_min), float(edge_max), float(too_close)
 
     def _after_move(self) -> None:
-        n = self.n_agents
-        p = self.position[:n]
-        i, j = np.triu_indices(n, k=1)
-        d = np.linalg.norm(p[j] - p[i], axis=1)
+        i, j = np.triu_indices(self.n_agents, k=1)
+        d = self.dist[i, j]
         edge = (d >= self.edge_min) & (d <= self.edge_max)
         self._edges = np.stack([i[edge], j[edge]], axis=1)
         self._n_crowded = int((d < self.too_close).sum())

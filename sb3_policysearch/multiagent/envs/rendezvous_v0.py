@@ -35,10 +35,8 @@ class RendezvousEnv(SwarmEnv):
         self.action_cost = float(action_cost)
 
     def _after_move(self) -> None:
-        n = self.n_agents
-        i, j = np.triu_indices(n, k=1)
-        p = self.position[:n]
-        self.mean_distance = float(np.linalg.norm(p[j] - p[i], axis=1).mean())
+        i, j = np.triu_indices(self.n_agents, k=1)
+        self.mean_distance = float(self.dist[i, j].mean())
 
     def _reward(self, actions: np.ndarray) -> float:
         cost = self.action_cost * float(np.mean(np.sum(np.clip(actions, -1, 1) ** 2, axis=1)))

@@ -205,6 +205,7 @@ class SwarmEnv(ParallelEnv):
         self.position = physics.resolve_collisions(position, self.radius, self.world_size, max_iterations=2000)
         self.heading = heading
         self._on_reset()
+        self._measure()
         self._after_move()
         obs = self._observe()
         return {a: obs[i] for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
@@ -247,6 +248,7 @@ class SwarmEnv(ParallelEnv):
         self.position = physics.resolve_collisions(bodies, self.radius, self.world_size, self._movable())
         self.heading = heading
         self.steps += 1
+        self._measure()
         self._after_move()
         obs = self._observe()
         reward = float(self._reward(a))
@@ -300,7 +302,8 @@ class SwarmEnv(ParallelEnv):
         return None
 
     def _after_move(self) -> None:
-        """Task state after the bodies moved or were placed (e.g. the connectivity graph)."""
+        """Task state after the bodies moved or were placed (e.g. the connectivity graph); ``self.dist`` holds the
+        agents' distances."""
 
     def _task_features(self, dist: np.ndarray, bearing: np.ndarray) -> np.ndarray:
         """Per agent features ``(n_agents, n_task_features)`` in ``[-1, 1]``."""
@@ -346,10 +349,18 @@ class SwarmEnv(ParallelEnv):
         gap = np.maximum(t - self.radius, 0.0)
         return np.clip(1.0 - gap / self.bump_range, 0.0, 1.0)
 
+    def _measure(self) -> None:
+        """Where every agent sees every other, once per step: ``self.dist``, ``self.bearing``,
+        ``self.relative_heading`` (:func:`~sb3_policysearch.multiagent.envs.physics.pair_geometry`), read by the
+        observations and the tasks' rewards."""
+        self.dist, self.bearing, self.relative_heading = physics.pair_geometry(
+            self.position[: self.n_agents], self.heading
+        )
+
     def _observe(self) -> np.ndarray:
         """Every agent's observation ``(n_agents, obs_dim)`` (float32)."""
         n = self.n_agents
-        dist, bearing, rel_heading = physics.pair_geometry(self.position[:n], self.heading)
+        dist, bearing, rel_heading = self.dist, self.bearing, self.relative_heading
         in_range = (dist < self.comm_range) & ~np.eye(n, dtype=bool)
         parts = [self._bumps(), self._task_features(dist, bearing)]
         if self.observation_mode == "histogram":
