@@ -881,7 +881,6 @@ class EpisodicAlgorithm(BaseAlgorithm):
             callback.update_locals({"self": self, **step_locals})
             return callback.on_step()
 
-        self._check_swarm_context()
         evaluator_class = PopulationEvaluator if self._swarm() is None else SwarmEvaluator
         evaluator = evaluator_class(
             env,
