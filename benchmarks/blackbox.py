@@ -7,6 +7,7 @@ Writes ``results/blackbox.md``, ``results/blackbox.png`` and ``results/blackbox.
     python benchmarks/blackbox.py            # about 10 minutes on 2 cores
     python benchmarks/blackbox.py --quick    # 10-d only, 2 seeds
     python benchmarks/blackbox.py --suite cmaes    # CMA-ES vs pycma, + cigar, 10 seeds
+    python benchmarks/blackbox.py --suite more     # MORE's update rules (entropy bound, CAS-MORE) vs CMA-ES
 """
 
 from __future__ import annotations
@@ -25,6 +26,11 @@ import numpy as np
 RESULTS = Path(__file__).parent / "results"
 TARGET, BUDGET, SIGMA0 = 1e-8, 100_000, 0.5
 ALGOS = ["more", "reps", "cem", "pgpe", "pycma"]
+#: labels of configured optimizers: label -> (registry name, hyperparameters)
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "more-cas": ("more", {"variant": "cas"}),
+    "more-cas-k1": ("more", {"variant": "cas", "step_gain": 1.0}),  # the paper's controller gain
+}
 
 
 def sphere(x: np.ndarray) -> np.ndarray:
@@ -49,6 +55,13 @@ FUNCTIONS = {"sphere": sphere, "ellipsoid": ellipsoid, "rosenbrock": rosenbrock,
 SUITES: dict[str, tuple[list[str], list[str], int, list[str]]] = {
     "information_geometric": (ALGOS, ["sphere", "ellipsoid", "rosenbrock"], 5, ["more", "reps"]),
     "cmaes": (["cmaes", "pycma"], ["sphere", "ellipsoid", "rosenbrock", "cigar"], 10, ["cmaes"]),
+    # issue 18: MORE's two update rules (the adaptive entropy bound, CAS-MORE) against pycma and our CMA-ES
+    "more": (
+        ["more", "more-cas", "more-cas-k1", "cmaes", "pycma"],
+        ["sphere", "ellipsoid", "rosenbrock"],
+        5,
+        ["more", "more-cas", "more-cas-k1", "cmaes"],
+    ),
 }
 
 
@@ -85,7 +98,8 @@ def run(job: tuple[Any, ...]) -> dict[str, Any]:
     else:
         from sb3_policysearch import search
 
-        opt = search.make(algo, d, mean=x0, sigma=SIGMA0, seed=seed, **hyperparams)
+        name, configured = VARIANTS.get(algo, (algo, {}))
+        opt = search.make(name, d, mean=x0, sigma=SIGMA0, seed=seed, **configured, **hyperparams)
         while evals < BUDGET and best > TARGET:
             xs = opt.ask()
             values = f(xs)
@@ -129,7 +143,13 @@ def main() -> None:
         f"`{command}`: median over {seeds} seeds of the evaluations until the best sample reaches 1e-8 (budget "
         f"{BUDGET:,}; 'n/r' = not reached by the median run). Same start (uniform in [-1, 1]^d per seed) and sigma "
         f"{SIGMA0} for every method; ours with default hyperparameters; pycma {cma_version()} defaults. Ratio = "
-        "ours / pycma.",
+        "ours / pycma."
+        + (
+            " more = MORE's default update (KL bound, adaptive entropy-loss bound); more-cas = `variant='cas'` "
+            "(CAS-MORE, controller gain 3); more-cas-k1 = the same with the paper's gain 1."
+            if args.suite == "more"
+            else ""
+        ),
         "",
         "| function | d | " + " | ".join(algos) + " | " + " | ".join(f"{a} / pycma" for a in ratio_of) + " |",
         "| --- | --- | " + " | ".join("---" for _ in algos) + " | " + " | ".join("---" for _ in ratio_of) + " |",

@@ -38,6 +38,14 @@ class MORE(EpisodicAlgorithm):
         leave-one-out cross-validation).
     :param model: ``"full"`` or ``"diagonal"`` quadratic model (None: full up to
         :data:`~sb3_policysearch.search.surrogate.FULL_MODEL_MAX_DIM` parameters, diagonal above).
+    :param variant: ``"entropy"`` (the KL bound and the adaptive entropy-loss bound) or ``"cas"`` (CAS-MORE,
+        Hüttenrauch & Neumann 2024: separate mean and covariance bounds, cumulative step-size adaptation; then
+        ``epsilon`` bounds the mean's KL); see :class:`~sb3_policysearch.search.MOREOptimizer`.
+    :param epsilon_cov: CAS-MORE's KL bound on the covariance (None: ``1.5 / (10 + d^1.5)``).
+    :param path_decay: CAS-MORE's evolution-path decay (None: ``1 / (2 + d^0.7)``).
+    :param path_correlation: CAS-MORE's target correlation of successive mean steps (None: 0.25).
+    :param step_gain: CAS-MORE's step-size controller gain (None: 3).
+    :param max_entropy_step: CAS-MORE's largest entropy change per generation (None: ``step_gain``).
     :param kwargs: further :class:`EpisodicAlgorithm` arguments (``n_episodes``, ``normalize_obs``, ``seed``...).
     """
 
@@ -60,6 +68,12 @@ class MORE(EpisodicAlgorithm):
         diagonal: bool | None = None,
         ridge: float | None = 1e-6,
         model: str | None = None,
+        variant: str = "entropy",
+        epsilon_cov: float | None = None,
+        path_decay: float | None = None,
+        path_correlation: float | None = None,
+        step_gain: float | None = None,
+        max_entropy_step: float | None = None,
         init_policy: BasePolicy | BaseAlgorithm | None = None,
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
@@ -81,6 +95,12 @@ class MORE(EpisodicAlgorithm):
                 diagonal=diagonal,
                 ridge=ridge,
                 model=model,
+                variant=variant,
+                epsilon_cov=epsilon_cov,
+                path_decay=path_decay,
+                path_correlation=path_correlation,
+                step_gain=step_gain,
+                max_entropy_step=max_entropy_step,
             ),
             device=device,
             _init_setup_model=_init_setup_model,

@@ -8,6 +8,8 @@
   with optimal weights ``p_i ∝ u_i exp(R_i / eta)``.
 * :func:`solve_more_dual`: MORE (Abdolmaleki et al. 2015): the same objective with the entropy bound
   ``H(pi) >= beta`` and a quadratic surrogate of the return, solved in closed form for ``(eta, omega)``.
+* :func:`more_mean_step`, :func:`more_cov_step`: CAS-MORE (Hüttenrauch & Neumann 2024): the same surrogate with
+  separate KL bounds on the mean and on the covariance, each an exact one-dimensional root.
 * :func:`interpolate_to_bounds`: move a fitted Gaussian back towards the old one until ``KL(new || old) <=
   epsilon`` and ``H(new) >= H(old) - gamma`` hold exactly (the sample-based weights bound the KL of the weights,
   not of the fitted Gaussian).
@@ -33,8 +35,10 @@ __all__ = [
     "largest_feasible_step",
     "moment_kl_step",
     "more_closed_form",
+    "more_cov_step",
     "more_dual",
     "more_eta_lower_bound",
+    "more_mean_step",
     "project_steps",
     "reps_dual",
     "solve_more_dual",
@@ -480,3 +484,116 @@ def solve_more_dual(
     eta, omega = float(res.x[0]), float(res.x[1])
     mean, cov = more_closed_form(quad, lin, eta, omega)
     return MoreSolution(eta=eta, omega=omega, mean=mean, cov=cov)
+
+
+def _decreasing_root(f: Callable[[float], float], width: float) -> float:
+    """The root ``s > 0`` of a decreasing ``f`` (``f(0+) > 0``), found in ``log s`` by Brent's method from the
+    guess ``width`` (doubled until ``f(width) <= 0``); where ``f`` stays non-positive down to ``1e-87 width``, that
+    ``s``.
+
+    :param f: the function of the offset ``s`` from the pole (each caller writes its differences as ``gap + s``, so
+        that no ``s > 0`` meets the pole in rounding).
+    :param width: a first guess of the root.
+    :return: the root.
+    """
+    u_hi = float(np.log(width))
+    while not f(float(np.exp(u_hi))) <= 0.0:
+        u_hi += float(np.log(2.0))
+    u_lo = u_hi - 1.0
+    while f(float(np.exp(u_lo))) <= 0.0:
+        if u_lo < u_hi - 200.0:  # the bound is not reached even next to the pole
+            return float(np.exp(u_lo))
+        u_lo -= 4.0
+    return float(np.exp(scipy.optimize.brentq(lambda v: f(float(np.exp(v))), u_lo, u_hi, xtol=1e-13)))
+
+
+def _curvature(quad: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Eigenvalues ``e`` of ``2 A`` and eigenvectors (None for a diagonal model: the axes)."""
+    if quad.ndim == 1:
+        return 2.0 * quad, None
+    e, v = np.linalg.eigh(2.0 * 0.5 * (quad + quad.T))
+    return e, v
+
+
+def more_mean_step(quad: np.ndarray, lin: np.ndarray, epsilon: float) -> tuple[float, np.ndarray]:
+    """CAS-MORE's mean update in whitened coordinates (old distribution ``N(0, I)``; Hüttenrauch & Neumann 2024,
+    the mean sub-problem)
+
+    ``max_m E_{N(m, I)}[R]  s.t.  KL(N(m, I) || N(0, I)) = |m|^2 / 2 <= epsilon``
+
+    for ``R(z) = z' A z + a' z + a0``: the stationary point of the Lagrangian is ``m = (lambda I - 2A)^-1 a``
+    with ``lambda >= 0`` and ``lambda I - 2A`` positive definite. ``lambda = 0`` (the model's own optimum, a
+    Newton step) when ``A`` is negative definite and its optimum lies inside the bound; else ``|m(lambda)|^2 / 2
+    = epsilon``, a trust-region sub-problem whose root is found exactly in the eigenbasis of ``2A`` (``|m|^2 =
+    sum_i b_i^2 / (lambda - e_i)^2`` decreases in ``lambda``). In the hard case (``a`` orthogonal to the top
+    eigenvector) the step may stay inside the bound. The returned step never leaves the bound.
+
+    :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)``.
+    :param lin: surrogate ``a`` ``(d,)``.
+    :param epsilon: the mean's KL bound (> 0).
+    :return: ``(lambda, m)``.
+    """
+    e, v = _curvature(quad)
+    b = lin if v is None else v.T @ lin
+    norm_b = float(np.linalg.norm(b))
+    if norm_b == 0.0:
+        return 0.0, np.zeros_like(lin)
+
+    top = float(np.max(e))
+    lo = max(top, 0.0)
+    gap = lo - e  # lambda - e = gap + s for lambda = lo + s: never zero for s > 0
+
+    def kl(s: float) -> float:
+        return 0.5 * float(np.sum((b / (gap + s)) ** 2))
+
+    if top < 0.0 and kl(0.0) <= epsilon:
+        s = 0.0
+    else:
+        s = _decreasing_root(lambda x: float(np.log(kl(x) + 1e-300) - np.log(epsilon)), norm_b / np.sqrt(2 * epsilon))
+    lam = lo + s
+    coef = b / (gap + s)
+    taken = 0.5 * float(coef @ coef)
+    if taken > epsilon:  # a root a rounding error outside
+        coef *= np.sqrt(epsilon / taken)
+    return lam, coef if v is None else v @ coef
+
+
+def more_cov_step(quad: np.ndarray, epsilon: float) -> tuple[float, np.ndarray]:
+    """CAS-MORE's covariance update in whitened coordinates (old distribution ``N(0, I)``; Hüttenrauch & Neumann
+    2024, the covariance sub-problem)
+
+    ``max_S E_{N(0, S)}[R] = tr(A S) + const  s.t.  KL(N(0, S) || N(0, I)) = (tr S - d - log|S|) / 2 <= epsilon``:
+
+    the Lagrangian's stationary point is ``S^-1 = I - 2A / nu``, so in the eigenbasis of ``2A = V diag(e) V'``
+    ``S = V diag(s) V'`` with ``s_i = nu / (nu - e_i)``, ``nu > max(e, 0)``. The KL falls from infinity (at the
+    pole) to 0 as ``nu`` grows, so the bound binds whenever ``A != 0``, and ``nu`` is its exact root. No entropy
+    bound: CAS-MORE sets the step size apart (:class:`~sb3_policysearch.search.more.MOREOptimizer`, ``variant=
+    "cas"``).
+
+    :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)``.
+    :param epsilon: the covariance's KL bound (> 0).
+    :return: ``(nu, S)``; ``S`` is the diagonal ``(d,)`` for a diagonal model; ``nu = inf`` (``S = I``) for
+        ``A = 0``.
+    """
+    e, v = _curvature(quad)
+    if not np.any(e):
+        return float("inf"), np.ones(len(e)) if v is None else np.eye(len(e))
+
+    lo = max(float(np.max(e)), 0.0)
+    gap = lo - e  # nu - e = gap + t for nu = lo + t
+
+    def kl(t: float) -> float:
+        # s - 1 - log s with s = nu / (nu - e): e / (nu - e) - log(nu / (nu - e)), each term >= 0
+        ratio = e / (gap + t)
+        return 0.5 * float(np.sum(ratio - np.log1p(ratio)))
+
+    t = _decreasing_root(
+        lambda x: float(np.log(kl(x) + 1e-300) - np.log(epsilon)), float(np.max(np.abs(e))) / np.sqrt(epsilon)
+    )
+    for _ in range(64):  # on the feasible side of a root found to a tolerance
+        if kl(t) <= epsilon:
+            break
+        t *= 1.0 + 1e-9
+    nu = lo + t
+    s = 1.0 + e / (gap + t)
+    return nu, s if v is None else (v * s) @ v.T

@@ -9,7 +9,7 @@ import numpy as np
 import scipy.linalg
 
 from sb3_policysearch.search.base import SearchOptimizer, default_population_size
-from sb3_policysearch.search.duals import interpolate_to_bounds, solve_more_dual
+from sb3_policysearch.search.duals import interpolate_to_bounds, more_cov_step, more_mean_step, solve_more_dual
 from sb3_policysearch.search.gaussian import DiagGaussian, Gaussian
 from sb3_policysearch.search.surrogate import (
     QuadraticModel,
@@ -21,7 +21,41 @@ from sb3_policysearch.search.surrogate import (
     standardize_returns,
 )
 
-__all__ = ["ENTROPY_SCHEDULE_ATTRIBUTES", "EntropyLossSchedule", "MOREOptimizer", "adapt_entropy_loss"]
+__all__ = [
+    "ENTROPY_SCHEDULE_ATTRIBUTES",
+    "VARIANTS",
+    "EntropyLossSchedule",
+    "MOREOptimizer",
+    "adapt_entropy_loss",
+    "path_target_length",
+]
+
+#: MORE's update rules: ``"entropy"`` (one KL bound and an adaptive entropy-loss bound) and ``"cas"`` (CAS-MORE:
+#: separate mean and covariance bounds, the step size from an evolution path)
+VARIANTS = ("entropy", "cas")
+
+#: the attributes of CAS-MORE that the state saves (the variant first)
+CAS_ATTRIBUTES = ("variant", "epsilon_cov", "path_decay", "path_correlation", "step_gain", "max_entropy_step")
+
+
+def path_target_length(previous: float, decay: float, correlation: float) -> float:
+    """CAS-MORE's target length of the evolution path (Hüttenrauch & Neumann 2024): the length the path
+    ``p <- (1 - c) p + sqrt(c (2 - c)) u`` reaches when every normalised mean step ``u`` has unit length and makes
+    the angle ``(1 - rho) pi / 2`` with the path so far,
+
+    ``L_k^2 = (1 - c)^2 L_{k-1}^2 + c (2 - c) + 2 (1 - c) sqrt(c (2 - c)) L_{k-1} cos((1 - rho) pi / 2)``
+
+    (``L_0 = 0``: the target grows with the path; ``rho = 0``: uncorrelated steps, ``rho = 1``: all in one
+    direction).
+
+    :param previous: ``L_{k-1}``.
+    :param decay: the path's decay ``c`` in ``(0, 1]``.
+    :param correlation: ``rho`` in ``[0, 1]``.
+    :return: ``L_k``.
+    """
+    root = np.sqrt(decay * (2.0 - decay))
+    cos = np.cos((1.0 - correlation) * np.pi / 2.0)
+    return float(np.sqrt((1.0 - decay) ** 2 * previous**2 + root**2 + 2.0 * (1.0 - decay) * root * previous * cos))
 
 
 def adapt_entropy_loss(gamma: float, r2: float, last_loss: float, min_loss: float, max_loss: float | None) -> float:
@@ -155,6 +189,25 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
     distribution) a diagonal model ``z' diag(A) z + a' z + a0`` is fitted instead (one-line notice), whose update is
     the same closed form with a diagonal ``F``.
 
+    **CAS-MORE** (``variant="cas"``; Hüttenrauch & Neumann, JMLR 2024). The mean and the covariance get separate
+    KL bounds, each an exact one-dimensional root in the eigenbasis of the model
+    (:func:`~sb3_policysearch.search.duals.more_mean_step`: ``m = (lambda I - 2A)^-1 a`` with ``|m|^2 / 2 <=
+    epsilon``; :func:`~sb3_policysearch.search.duals.more_cov_step`: ``S^-1 = I - 2A / nu`` with ``KL <=
+    epsilon_cov``), and no entropy bound: the step size comes from cumulative step-size adaptation instead. The
+    mean step, whitened by the old covariance's symmetric root and normalised by ``sqrt(2 epsilon)``, accumulates
+    in an evolution path ``p <- (1 - c) p + sqrt(c (2 - c)) u``; its length against the target
+    :func:`path_target_length` sets the entropy step ``beta = clip(k (1 - |p| / L), -beta_max, beta_max)`` and
+    ``Sigma <- exp(-2 beta / d) Sigma``: a path shorter than the target (steps that undo each other) shrinks the
+    search, a longer one widens it. The model grows with the pool: linear from ``1.1 (1 + d)`` samples, diagonal
+    from ``1.1 (1 + 2d)``, its final form (``model``) from ``1.1`` times its coefficients; the path runs with the
+    final form only. Defaults are the published ones, ``epsilon = 0.5``, ``epsilon_cov = 1.5 / (10 + d^1.5)``,
+    ``c = 1 / (2 + d^0.7)``, ``rho = 0.25``, pool ``max(1.5 (1 + d + d(d+1)/2), 8 (d + 1))``, except the
+    controller's gain: ``k = 3`` here, 1 in the paper. With ``k`` the search can shrink by at most ``exp(-k / d)``
+    per generation, which is what limits it once the mean sits at an optimum: on the sphere ``k = 1`` takes 1.7k
+    evaluations in 20 dimensions (0.71x pycma), ``k = 3`` 1.0k (0.41x), and Rosenbrock is unchanged (0.46-0.50x;
+    ``benchmarks/results/blackbox_more.md``). ``beta_max`` defaults to ``k``, which bounds the growth by the same
+    rate. The entropy-loss arguments do not apply to it.
+
     **Returns that say nothing.** A generation of equal returns leaves the distribution and the pool unchanged.
 
     :param dim: search dimension.
@@ -179,9 +232,22 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
     :param diagonal: diagonal search distribution (None: above ``FULL_COVARIANCE_MAX_DIM`` dimensions).
     :param model: ``"full"`` or ``"diagonal"`` quadratic model (None: full up to ``FULL_MODEL_MAX_DIM``
         dimensions with a full distribution, diagonal otherwise).
+    :param variant: ``"entropy"`` (the KL bound with the adaptive entropy-loss bound above) or ``"cas"``
+        (CAS-MORE).
+    :param epsilon_cov: CAS-MORE's KL bound on the covariance (None: ``1.5 / (10 + d^1.5)``).
+    :param path_decay: CAS-MORE's evolution-path decay ``c`` in ``(0, 1]`` (None: ``1 / (2 + d^0.7)``).
+    :param path_correlation: CAS-MORE's target correlation ``rho`` of successive steps, in ``[0, 1]`` (None: 0.25).
+    :param step_gain: CAS-MORE's gain ``k`` of the step-size controller (None: 3).
+    :param max_entropy_step: CAS-MORE's largest entropy change per generation ``beta_max`` (None: ``k``).
     """
 
     name = "more"
+    variant: str
+    epsilon_cov: float
+    path_decay: float
+    path_correlation: float
+    step_gain: float
+    max_entropy_step: float
     state_attributes: ClassVar[tuple[str, ...]] = (
         *ENTROPY_SCHEDULE_ATTRIBUTES,
         "pool_size",
@@ -190,6 +256,7 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         "omega",
         "generation_offsets",
         "model",
+        *CAS_ATTRIBUTES,
     )
 
     def __init__(
@@ -210,13 +277,30 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         generation_offsets: bool = False,
         diagonal: bool | None = None,
         model: str | None = None,
+        variant: str = "entropy",
+        epsilon_cov: float | None = None,
+        path_decay: float | None = None,
+        path_correlation: float | None = None,
+        step_gain: float | None = None,
+        max_entropy_step: float | None = None,
     ):
         super().__init__(dim, mean=mean, sigma=sigma, seed=seed, population_size=population_size, diagonal=diagonal)
         self.model = resolve_model(self.dim, model, self.diagonal, "MORE")
         self.generation_offsets = bool(generation_offsets)
         self._init_entropy_schedule(epsilon, entropy_loss, min_entropy_loss, max_entropy_loss, adapt_entropy)
+        cas = dict(
+            epsilon_cov=epsilon_cov,
+            path_decay=path_decay,
+            path_correlation=path_correlation,
+            step_gain=step_gain,
+            max_entropy_step=max_entropy_step,
+        )
+        self._init_variant(variant, cas)
         n_features = model_features(self.dim, self.model)
-        self.pool_size = int(pool_size or max(int(1.5 * n_features), 2 * self.population_size))
+        default_pool = max(int(1.5 * n_features), 2 * self.population_size)
+        if self.variant == "cas":
+            default_pool = max(int(np.ceil(1.5 * n_features)), 8 * (self.dim + 1))
+        self.pool_size = int(pool_size or default_pool)
         if ridge is not None and not (np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge must be a finite number >= 0, or None (cross-validated), got {ridge}")
         self.ridge = None if ridge is None else float(ridge)
@@ -227,6 +311,36 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         self._pool_x = np.zeros((0, dim))
         self._pool_r = np.zeros(0)
         self._pool_g = np.zeros(0, dtype=np.int64)
+
+    def _init_variant(self, variant: str, cas: dict[str, float | None]) -> None:
+        """Check the variant and set CAS-MORE's hyperparameters (their published defaults where None); the
+        ``"entropy"`` variant refuses them.
+
+        :param variant: ``"entropy"`` or ``"cas"``.
+        :param cas: CAS-MORE's hyperparameters by name.
+        """
+        if variant not in VARIANTS:
+            raise ValueError(f"MORE: variant must be one of {VARIANTS}, got {variant!r}")
+        self.variant = variant
+        given = sorted(k for k, v in cas.items() if v is not None)
+        if variant == "entropy" and given:
+            raise ValueError(f"MORE: {', '.join(given)} belong to variant='cas' (CAS-MORE): pass variant='cas'")
+        d = self.dim
+        defaults: dict[str, float | None] = dict(
+            epsilon_cov=1.5 / (10.0 + d**1.5),
+            path_decay=1.0 / (2.0 + d**0.7),
+            path_correlation=0.25,
+            step_gain=3.0,
+            max_entropy_step=None,
+        )
+        values = {k: defaults[k] if cas[k] is None else cas[k] for k in defaults}
+        if values["max_entropy_step"] is None:
+            values["max_entropy_step"] = values["step_gain"]
+        _check_cas(values)  # (every value a finite number from here)
+        for key, value in values.items():
+            setattr(self, key, float(value))  # type: ignore[arg-type]
+        self._path = np.zeros(d)
+        self._path_target = 0.0
 
     @staticmethod
     def default_population_size(dim: int) -> int:
@@ -256,12 +370,17 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         self._schedule_entropy_loss(r2)
         return r2
 
-    def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
-        old = self.dist
-        r2_next = self._adapt(thetas, returns)
+    def _add_to_pool(self, thetas: np.ndarray, returns: np.ndarray) -> None:
         self._pool_x = np.concatenate([self._pool_x, thetas])[-self.pool_size :]
         self._pool_r = np.concatenate([self._pool_r, returns])[-self.pool_size :]
         self._pool_g = np.concatenate([self._pool_g, np.full(len(returns), self.generation)])[-self.pool_size :]
+
+    def _update(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
+        if self.variant == "cas":
+            return self._update_cas(thetas, returns)
+        old = self.dist
+        r2_next = self._adapt(thetas, returns)
+        self._add_to_pool(thetas, returns)
         groups = self._pool_g if self.generation_offsets else None
         standardized = standardize_returns(self._pool_r, groups)
         if standardized is None:
@@ -295,9 +414,69 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
             "model_r2": _r2(model, z, y, groups),
         }
 
+    def _cas_model_form(self) -> str | None:
+        """CAS-MORE's model for the pool it has: the final form once the pool holds 1.1 times its coefficients,
+        a diagonal, then a linear model before; None below ``1.1 (1 + d)`` samples (no update yet)."""
+        n = len(self._pool_r)
+        for form in (self.model, "diagonal", "linear"):
+            if n >= 1.1 * model_features(self.dim, form):
+                return form
+        return None
+
+    def _update_cas(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
+        """CAS-MORE (see the class docstring): the mean and covariance sub-problems on the pool's model, then the
+        step size from the evolution path."""
+        old = self.dist
+        self._add_to_pool(thetas, returns)
+        form = self._cas_model_form()
+        groups = self._pool_g if self.generation_offsets else None
+        standardized = None if form is None else standardize_returns(self._pool_r, groups)
+        if form is None or standardized is None:
+            return {"entropy_step": 0.0}  # too few samples for a model, or nothing to fit
+        y, _ = standardized
+        z = self._whiten(self._pool_x, old.mean, old.factor)
+        model = fit_quadratic(z, y, self.ridge, groups, diagonal=form == "diagonal", linear=form == "linear")
+        lam, step = more_mean_step(model.quad, model.lin, self.epsilon)
+        nu, shape = more_cov_step(model.quad, self.epsilon_cov)
+        beta = 0.0
+        if form == self.model:
+            beta = self._path_step(step, old)
+        scale = float(np.exp(-beta / self.dim))  # the std's factor: the entropy changes by -beta
+        if isinstance(old, DiagGaussian):
+            self.dist = DiagGaussian(old.mean + old.std * step, old.std * np.sqrt(shape) * scale)
+        else:
+            factor = old.chol * shape[None, :] if shape.ndim == 1 else old.chol @ shape
+            self.dist = Gaussian(old.mean + old.chol @ step, cov=scale**2 * factor @ old.chol.T)
+        return {
+            "eta": lam,
+            "nu": nu,
+            "entropy_step": beta,
+            "path_ratio": float(np.linalg.norm(self._path) / self._path_target) if self._path_target else 0.0,
+            "model_r2": _r2(model, z, y, groups),
+        }
+
+    def _path_step(self, step: np.ndarray, old: Gaussian | DiagGaussian) -> float:
+        """Move the evolution path by the whitened mean step and return the entropy step ``beta``.
+
+        :param step: the mean step in the old distribution's Cholesky coordinates (``L^-1 (m' - m)``).
+        :param old: the old distribution.
+        :return: ``beta``.
+        """
+        if isinstance(old, DiagGaussian):
+            whitened = step
+        else:  # Sigma^-1/2 L = U V' for L = U S V': the step in the symmetric root's coordinates
+            u, _, vt = np.linalg.svd(old.chol)
+            whitened = u @ (vt @ step)
+        c = self.path_decay
+        self._path = (1.0 - c) * self._path + np.sqrt(c * (2.0 - c)) * whitened / np.sqrt(2.0 * self.epsilon)
+        self._path_target = path_target_length(self._path_target, c, self.path_correlation)
+        control = self.step_gain * (1.0 - float(np.linalg.norm(self._path)) / self._path_target)
+        return float(np.clip(control, -self.max_entropy_step, self.max_entropy_step))
+
     def _extra_state(self) -> dict[str, Any]:
         state = super()._extra_state()
         state.update(pool_x=self._pool_x.copy(), pool_r=self._pool_r.copy(), pool_g=self._pool_g.copy())
+        state.update(path=self._path.copy(), path_target=self._path_target)
         if self._predictor is not None:
             model, mean, factor, scaling = self._predictor
             state["predictor"] = {
@@ -316,7 +495,21 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         self.model = "full"  # states written before the diagonal model existed
-        super()._load_extra_state({"model": "full", **state})
+        # states written before CAS-MORE: the entropy variant, CAS's defaults (unused by it)
+        defaults = dict(zip(CAS_ATTRIBUTES, ("entropy", *(getattr(self, k) for k in CAS_ATTRIBUTES[1:])), strict=True))
+        state = {"model": "full", **defaults, **state}
+        if state["variant"] not in VARIANTS:
+            raise ValueError(f"MORE state: variant must be one of {VARIANTS}, got {str(state['variant'])[:40]!r}")
+        _check_cas({k: state[k] for k in CAS_ATTRIBUTES[1:]}, "MORE state: ")
+        path = np.asarray(state.get("path", np.zeros(self.dim)), dtype=np.float64)
+        target = float(state.get("path_target", 0.0))
+        if path.shape != (self.dim,) or not np.all(np.isfinite(path)) or not (np.isfinite(target) and target >= 0):
+            raise ValueError(
+                f"MORE state: the evolution path must be {self.dim} finite numbers and its target length a finite "
+                "number >= 0: the checkpoint is corrupted"
+            )
+        super()._load_extra_state(state)
+        self._path, self._path_target = path, target
         self._pool_x = np.asarray(state["pool_x"], dtype=np.float64)
         self._pool_r = np.asarray(state["pool_r"], dtype=np.float64)
         self._pool_g = np.asarray(state["pool_g"], dtype=np.int64)
@@ -338,6 +531,21 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
                 ),
             )
         )
+
+
+def _check_cas(values: dict[str, Any], prefix: str = "MORE: ") -> None:
+    """Refuse CAS-MORE hyperparameters out of their range, naming the one and the range."""
+    ranges = {
+        "epsilon_cov": ("> 0", lambda v: v > 0),
+        "path_decay": ("in (0, 1]", lambda v: 0 < v <= 1),
+        "path_correlation": ("in [0, 1]", lambda v: 0 <= v <= 1),
+        "step_gain": (">= 0", lambda v: v >= 0),
+        "max_entropy_step": (">= 0", lambda v: v >= 0),
+    }
+    for key, (text, ok) in ranges.items():
+        value = values[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or not ok(value):
+            raise ValueError(f"{prefix}{key} must be a finite number {text}, got {str(value)[:40]}")
 
 
 def _r2(model: QuadraticModel, z: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) -> float:

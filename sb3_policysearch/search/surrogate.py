@@ -38,10 +38,11 @@ def model_features(dim: int, model: str) -> int:
     """Number of coefficients of a quadratic model in ``dim`` dimensions.
 
     :param dim: dimension.
-    :param model: ``"full"`` (``1 + d + d (d + 1) / 2``) or ``"diagonal"`` (``1 + 2 d``).
+    :param model: ``"full"`` (``1 + d + d (d + 1) / 2``), ``"diagonal"`` (``1 + 2 d``) or ``"linear"``
+        (``1 + d``).
     :return: the count.
     """
-    return 1 + dim + (dim * (dim + 1) // 2 if model == "full" else dim)
+    return 1 + dim + {"full": dim * (dim + 1) // 2, "diagonal": dim, "linear": 0}[model]
 
 
 def resolve_model(dim: int, requested: str | None, diagonal: bool, owner: str) -> str:
@@ -269,6 +270,7 @@ def fit_quadratic(
     ridge: float | None = 1e-6,
     groups: np.ndarray | None = None,
     diagonal: bool = False,
+    linear: bool = False,
 ) -> QuadraticModel:
     """Ridge regression of ``y`` on :func:`quadratic_features` (the intercepts are not penalised), or on ``[z,
     z^2]`` for a diagonal model.
@@ -281,9 +283,14 @@ def fit_quadratic(
         one shared, for returns that are comparable within a group only (common random numbers: every
         generation plays its own episode seeds). The model's ``const`` is then the mean intercept.
     :param diagonal: fit ``A`` diagonal (``1 + 2 d`` coefficients); ``quad`` is then the vector of its diagonal.
+    :param linear: fit ``A = 0`` (``1 + d`` coefficients; ``quad`` is a zero diagonal): the first model of a pool
+        too small for a quadratic one.
     :return: the fitted model.
     """
     d = z.shape[1]
+    if linear:
+        w, const = _ridge_fit(z, y, ridge, groups)
+        return QuadraticModel(quad=np.zeros(d), lin=w, const=const)
     if diagonal:
         w, const = _ridge_fit(np.concatenate([z, z**2], axis=1), y, ridge, groups)
         return QuadraticModel(quad=w[d:].copy(), lin=w[:d].copy(), const=const)
