@@ -242,6 +242,10 @@ def render() -> None:
     except ImportError:
         return
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), squeeze=False)
+    # one colour per algorithm (the same in both tasks), one line style per seed
+    algos = sorted({r["algo"] for r in records if r["algo"] != "zero"})
+    colours = {a: f"C{i}" for i, a in enumerate(algos)}
+    styles = ["-", "--", ":", "-."]
     for col, task in enumerate(PUBLISHED_SAC):
         for record in (r for r in records if r["task"] == task and r["evals"]):
             if record["algo"] == "zero":  # the do-nothing floor, a line across
@@ -250,8 +254,9 @@ def render() -> None:
                 continue
             x = [e["steps"] for e in record["evals"]]
             label = f"{record['algo']} s{record['seed']}"
-            axes[0][col].plot(x, [e["return"] for e in record["evals"]], label=label)
-            axes[1][col].plot(x, [e["success"] for e in record["evals"]], label=label)
+            style = dict(color=colours[record["algo"]], ls=styles[int(record["seed"]) % len(styles)], label=label)
+            axes[0][col].plot(x, [e["return"] for e in record["evals"]], **style)
+            axes[1][col].plot(x, [e["success"] for e in record["evals"]], **style)
         axes[0][col].axhline(PUBLISHED_SAC[task][0], color="k", ls="--", lw=0.8, label="SAC at 0.5M (published)")
         axes[0][col].set_title(f"{task} (Panda, OSC_POSE)")
         axes[0][col].set_ylabel("eval return")
