@@ -203,13 +203,29 @@ def test_cas_state_round_trip_continues_exactly():
         ("path_decay", 2.0, "path_decay must be a finite number in"),
         ("step_gain", float("nan"), "step_gain must be a finite number"),
         ("max_entropy_step", "1", "max_entropy_step must be a finite number"),
-        ("path", np.zeros(7), "evolution path must be 4 finite numbers"),
-        ("path", np.full(4, np.inf), "evolution path must be 4 finite numbers"),
-        ("path_target", -1.0, "target length a finite number >= 0"),
+        ("path", np.zeros(7), "path must be finite numbers of shape \\(4,\\)"),
+        ("path", np.full(4, np.inf), "path must be finite numbers of shape \\(4,\\)"),
+        ("path_target", -1.0, "path_target must be >= 0"),
+        ("path_target", 1e308, "path_target exceeds"),
+        ("path", "abcd", "path must be an array of real numbers"),
+        ("path", [1j, 0, 0, 0], "path must be an array of real numbers"),
+        ("variant", np.array(["cas"]), "variant must be one of"),
+        ("model", "evil", "model must be 'full' or 'diagonal'"),
+        ("pool_size", -5, "pool_size must be an integer >= 1"),
+        ("epsilon", 0.0, "epsilon must be a finite number > 0"),
+        ("epsilon", float("nan"), "epsilon must be a finite number > 0"),
+        ("ridge", -1.0, "ridge must be a finite number >= 0"),
+        ("generation_offsets", "no", "generation_offsets must be True or False"),
+        ("pool_x", np.full((10, 4), np.nan), "pool_x must be finite numbers of shape"),
+        ("pool_g", np.full(10, 0.5), "pool_g must be integers"),
     ],
 )
 def test_crafted_cas_state_is_refused(key, value, message):
     opt = search.make("more", 4, sigma=0.5, seed=0, variant="cas")
+    for _ in range(3):  # a pool of 10 samples (the first model is linear)
+        x = opt.ask()
+        opt.tell(x[:4] if _ == 0 else x[:3], -np.sum(x[:4] ** 2 if _ == 0 else x[:3] ** 2, axis=1))
+    assert len(opt._pool_r) == 10
     state = opt.state_dict()
     state[key] = value
     with pytest.raises(ValueError, match=message):
@@ -227,7 +243,72 @@ def test_states_from_before_cas_load_as_the_entropy_variant():
     assert twin.variant == "entropy"
 
 
+def test_hard_case_of_the_mean_step_is_exact():
+    """``a`` orthogonal to the top eigenvector of a non-concave model: ``lambda = e_top`` and the rest of the bound
+    along that eigenvector (value 2.125 here; without it 0.1875)."""
+    lam, m = more_mean_step(np.array([1.0, -1.0]), np.array([0.0, 1.0]), 1.0)
+    assert lam == 2.0 and 0.5 * m @ m == pytest.approx(1.0)
+    assert m @ np.diag([1.0, -1.0]) @ m + m[1] == pytest.approx(2.125)
+    _, m = more_mean_step(np.array([1.0]), np.array([0.0]), 0.5)  # no linear term: to the boundary along e_top
+    assert abs(m[0]) == pytest.approx(1.0)
+    _, m = more_mean_step(np.array([-1.0]), np.array([0.0]), 0.5)  # concave, no gradient: stay
+    assert m[0] == 0.0
+
+
+@pytest.mark.parametrize("epsilon", [0.0, float("nan"), float("inf"), -1.0])
+def test_a_bound_that_is_not_a_positive_number_is_refused_not_looped_on(epsilon):
+    with pytest.raises(ValueError, match="KL bound must be a finite number > 0"):
+        more_mean_step(-np.eye(2), np.ones(2), epsilon)
+    with pytest.raises(ValueError, match="KL bound must be a finite number > 0"):
+        more_cov_step(-np.eye(2), epsilon)
+    with pytest.raises(ValueError, match="epsilon must be a finite number > 0"):
+        search.make("more", 3, variant="cas", epsilon=epsilon)
+    opt = search.make("more", 3, variant="cas", seed=0)  # a schedule that ends at 0
+    opt.epsilon = epsilon
+    with pytest.raises(ValueError, match="epsilon must be a finite number > 0"):
+        x = opt.ask()
+        opt.tell(x, -np.sum(x**2, axis=1))
+    with pytest.raises(ValueError, match="the quadratic model has non-finite coefficients"):
+        more_mean_step(-np.eye(2), np.array([np.nan, 1.0]), 0.5)
+
+
+def test_path_whitens_by_the_symmetric_root_of_a_correlated_covariance():
+    """One path step from zero is ``sqrt(c (2 - c)) Sigma^-1/2 (m' - m) / sqrt(2 epsilon)`` with the symmetric root
+    (a Cholesky root would rotate it, and the path would add up steps in different frames)."""
+    import scipy.linalg
+
+    d = 3
+    opt = search.make("more", d, sigma=1.0, seed=0, variant="cas", epsilon=0.2)
+    cov = np.array([[4.0, 1.9, 0.5], [1.9, 1.0, 0.3], [0.5, 0.3, 0.5]])
+    opt.dist = search.Gaussian(np.zeros(d), cov=cov)
+    step = np.array([0.3, -0.2, 0.1])  # in Cholesky coordinates: m' - m = L step
+    opt._path_step(step, opt.dist)
+    c = opt.path_decay
+    expected = np.sqrt(c * (2 - c)) * np.linalg.solve(scipy.linalg.sqrtm(cov).real, opt.dist.chol @ step)
+    np.testing.assert_allclose(opt._path, expected / np.sqrt(2 * 0.2), rtol=1e-10)
+
+
+def test_path_on_a_linear_function_reaches_the_straight_line_length_at_any_epsilon():
+    """On ``f = a'x`` every normalised step has length 1 and one direction, so ``|p|`` tends to ``sqrt((2 - c) /
+    c)`` (a normalisation other than ``sqrt(2 epsilon)`` would miss it at ``epsilon != 0.5``), and the growth is
+    clipped at ``max_entropy_step``."""
+    d = 4
+    opt = search.make("more", d, sigma=0.5, seed=0, variant="cas", epsilon=0.2, max_entropy_step=0.5)
+    betas = []
+    for _ in range(120):
+        x = opt.ask()
+        betas.append(opt.tell(x, x @ np.array([1.0, -2.0, 0.5, 1.0])).get("entropy_step", 0.0))
+    c = opt.path_decay
+    assert np.linalg.norm(opt._path) == pytest.approx(np.sqrt((2 - c) / c), rel=0.05)
+    assert all(b == -0.5 for b in betas[-60:])
+
+
 def test_bad_cas_arguments_are_refused():
+    with pytest.raises(ValueError, match="pool_size=12 is too small: CAS-MORE fits its full model"):
+        search.make("more", 4, variant="cas", pool_size=12)
+    with pytest.raises(ValueError, match="entropy_loss belong to variant='entropy'"):
+        search.make("more", 3, variant="cas", entropy_loss=5.0)
+    assert search.make("more", 3, variant="cas", step_gain=np.float32(2.0)).step_gain == 2.0
     with pytest.raises(ValueError, match="variant must be one of"):
         search.make("more", 3, variant="CAS")
     with pytest.raises(ValueError, match="belong to variant='cas'"):

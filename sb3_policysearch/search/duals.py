@@ -486,33 +486,53 @@ def solve_more_dual(
     return MoreSolution(eta=eta, omega=omega, mean=mean, cov=cov)
 
 
-def _decreasing_root(f: Callable[[float], float], width: float) -> float:
-    """The root ``s > 0`` of a decreasing ``f`` (``f(0+) > 0``), found in ``log s`` by Brent's method from the
-    guess ``width`` (doubled until ``f(width) <= 0``); where ``f`` stays non-positive down to ``1e-87 width``, that
-    ``s``.
+def _decreasing_root(kl: Callable[[float], float], epsilon: float, width: float) -> float | None:
+    """The root ``s > 0`` of ``kl(s) = epsilon`` for a ``kl`` that decreases from ``+inf`` (or at least above
+    ``epsilon``) at the pole ``s = 0+``, found in ``log s`` by Brent's method from the guess ``width`` (doubled
+    until ``kl(width) <= epsilon``, halved by ``e^4`` until ``kl > epsilon``).
 
-    :param f: the function of the offset ``s`` from the pole (each caller writes its differences as ``gap + s``, so
-        that no ``s > 0`` meets the pole in rounding).
-    :param width: a first guess of the root.
-    :return: the root.
+    :param kl: the function of the offset ``s`` from the pole (each caller writes its differences as ``gap + s``,
+        so that no ``s > 0`` meets the pole in rounding).
+    :param epsilon: the bound (finite, > 0).
+    :param width: a first guess of the root (> 0).
+    :return: the root, or None where ``kl <= epsilon`` even ``1e-200 width`` from the pole (the hard case).
+    :raises ValueError: when ``kl`` is not a number, or stays above the bound up to ``s = 1e300``.
     """
+
+    def excess(u: float) -> float:  # log(kl / epsilon) at s = exp(u), clipped to stay finite for Brent
+        value = kl(float(np.exp(u)))
+        if np.isnan(value):
+            raise ValueError("the KL of the trust-region step is not a number: the model has non-finite entries")
+        return float(np.clip(np.log(value) - np.log(epsilon) if value > 0 else -1e3, -1e3, 1e3))
+
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError("the trust-region step has no finite scale: the model's scale is out of range")
     u_hi = float(np.log(width))
-    while not f(float(np.exp(u_hi))) <= 0.0:
+    while excess(u_hi) > 0.0:
         u_hi += float(np.log(2.0))
+        if u_hi > 690.0:
+            raise ValueError("the trust-region step found no root below 1e300: the model's scale is out of range")
     u_lo = u_hi - 1.0
-    while f(float(np.exp(u_lo))) <= 0.0:
-        if u_lo < u_hi - 200.0:  # the bound is not reached even next to the pole
-            return float(np.exp(u_lo))
+    while excess(u_lo) <= 0.0:
+        if u_lo < u_hi - 460.0 or u_lo < -690.0:
+            return None
         u_lo -= 4.0
-    return float(np.exp(scipy.optimize.brentq(lambda v: f(float(np.exp(v))), u_lo, u_hi, xtol=1e-13)))
+    return float(np.exp(scipy.optimize.brentq(excess, u_lo, u_hi, xtol=1e-13)))
 
 
 def _curvature(quad: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """Eigenvalues ``e`` of ``2 A`` and eigenvectors (None for a diagonal model: the axes)."""
     if quad.ndim == 1:
         return 2.0 * quad, None
-    e, v = np.linalg.eigh(2.0 * 0.5 * (quad + quad.T))
+    e, v = np.linalg.eigh(quad + quad.T)
     return e, v
+
+
+def _check_trust_region(quad: np.ndarray, lin: np.ndarray | None, epsilon: float) -> None:
+    if not (np.isfinite(epsilon) and epsilon > 0):
+        raise ValueError(f"the KL bound must be a finite number > 0, got {epsilon!r}")
+    if not np.all(np.isfinite(quad)) or (lin is not None and not np.all(np.isfinite(lin))):
+        raise ValueError("the quadratic model has non-finite coefficients")
 
 
 def more_mean_step(quad: np.ndarray, lin: np.ndarray, epsilon: float) -> tuple[float, np.ndarray]:
@@ -522,23 +542,27 @@ def more_mean_step(quad: np.ndarray, lin: np.ndarray, epsilon: float) -> tuple[f
     ``max_m E_{N(m, I)}[R]  s.t.  KL(N(m, I) || N(0, I)) = |m|^2 / 2 <= epsilon``
 
     for ``R(z) = z' A z + a' z + a0``: the stationary point of the Lagrangian is ``m = (lambda I - 2A)^-1 a``
-    with ``lambda >= 0`` and ``lambda I - 2A`` positive definite. ``lambda = 0`` (the model's own optimum, a
-    Newton step) when ``A`` is negative definite and its optimum lies inside the bound; else ``|m(lambda)|^2 / 2
-    = epsilon``, a trust-region sub-problem whose root is found exactly in the eigenbasis of ``2A`` (``|m|^2 =
-    sum_i b_i^2 / (lambda - e_i)^2`` decreases in ``lambda``). In the hard case (``a`` orthogonal to the top
-    eigenvector) the step may stay inside the bound. The returned step never leaves the bound.
+    with ``lambda >= 0`` and ``lambda I - 2A`` positive semi-definite, a trust-region sub-problem solved exactly in
+    the eigenbasis ``2A = V diag(e) V'`` (``b = V' a``):
+
+    * ``lambda = 0`` (the model's own optimum, a Newton step) when ``A`` is negative definite and its optimum lies
+      inside the bound;
+    * else the root of ``|m(lambda)|^2 / 2 = sum_i b_i^2 / (2 (lambda - e_i)^2) = epsilon`` above ``max(e, 0)``
+      (decreasing in ``lambda``);
+    * the hard case (``b`` orthogonal to the top eigenvectors, ``e_top > 0``, no root): ``lambda = e_top``, the
+      other components ``b_i / (e_top - e_i)``, and the rest of the bound spent along a top eigenvector.
+
+    The returned step never leaves the bound.
 
     :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)``.
     :param lin: surrogate ``a`` ``(d,)``.
-    :param epsilon: the mean's KL bound (> 0).
+    :param epsilon: the mean's KL bound (finite, > 0).
     :return: ``(lambda, m)``.
+    :raises ValueError: for a bound that is not a finite positive number, or a model with non-finite entries.
     """
+    _check_trust_region(quad, lin, epsilon)
     e, v = _curvature(quad)
     b = lin if v is None else v.T @ lin
-    norm_b = float(np.linalg.norm(b))
-    if norm_b == 0.0:
-        return 0.0, np.zeros_like(lin)
-
     top = float(np.max(e))
     lo = max(top, 0.0)
     gap = lo - e  # lambda - e = gap + s for lambda = lo + s: never zero for s > 0
@@ -547,15 +571,22 @@ def more_mean_step(quad: np.ndarray, lin: np.ndarray, epsilon: float) -> tuple[f
         return 0.5 * float(np.sum((b / (gap + s)) ** 2))
 
     if top < 0.0 and kl(0.0) <= epsilon:
-        s = 0.0
+        s: float | None = 0.0
     else:
-        s = _decreasing_root(lambda x: float(np.log(kl(x) + 1e-300) - np.log(epsilon)), norm_b / np.sqrt(2 * epsilon))
-    lam = lo + s
-    coef = b / (gap + s)
+        largest = float(np.max(np.abs(b)))  # |b| without overflowing its squares
+        norm_b = largest * float(np.linalg.norm(b / largest)) if largest > 0 else 1e-300
+        s = _decreasing_root(kl, epsilon, max(norm_b, 1e-300) / np.sqrt(2 * epsilon))
+    if s is None:  # the hard case: lambda = e_top
+        s = 0.0
+        coef = np.divide(b, gap, out=np.zeros_like(b), where=gap > 0)
+        if top > 0.0:
+            coef[int(np.argmax(e))] += np.sqrt(max(2.0 * epsilon - float(coef @ coef), 0.0))
+    else:
+        coef = b / (gap + s)
     taken = 0.5 * float(coef @ coef)
     if taken > epsilon:  # a root a rounding error outside
         coef *= np.sqrt(epsilon / taken)
-    return lam, coef if v is None else v @ coef
+    return lo + s, coef if v is None else v @ coef
 
 
 def more_cov_step(quad: np.ndarray, epsilon: float) -> tuple[float, np.ndarray]:
@@ -571,10 +602,12 @@ def more_cov_step(quad: np.ndarray, epsilon: float) -> tuple[float, np.ndarray]:
     "cas"``).
 
     :param quad: surrogate ``A`` ``(d, d)``, or its diagonal ``(d,)``.
-    :param epsilon: the covariance's KL bound (> 0).
+    :param epsilon: the covariance's KL bound (finite, > 0).
     :return: ``(nu, S)``; ``S`` is the diagonal ``(d,)`` for a diagonal model; ``nu = inf`` (``S = I``) for
         ``A = 0``.
+    :raises ValueError: for a bound that is not a finite positive number, or a model with non-finite entries.
     """
+    _check_trust_region(quad, None, epsilon)
     e, v = _curvature(quad)
     if not np.any(e):
         return float("inf"), np.ones(len(e)) if v is None else np.eye(len(e))
@@ -587,9 +620,10 @@ def more_cov_step(quad: np.ndarray, epsilon: float) -> tuple[float, np.ndarray]:
         ratio = e / (gap + t)
         return 0.5 * float(np.sum(ratio - np.log1p(ratio)))
 
-    t = _decreasing_root(
-        lambda x: float(np.log(kl(x) + 1e-300) - np.log(epsilon)), float(np.max(np.abs(e))) / np.sqrt(epsilon)
-    )
+    root = _decreasing_root(kl, epsilon, float(np.max(np.abs(e))) / np.sqrt(epsilon))
+    if root is None:  # (the KL is infinite at the pole whenever A != 0)
+        raise ValueError("the covariance step found no root: the model's scale is out of range")
+    t = root
     for _ in range(64):  # on the feasible side of a root found to a tolerance
         if kl(t) <= epsilon:
             break

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, ClassVar
 
 import numpy as np
@@ -129,8 +130,11 @@ class EntropyLossSchedule:
         :param adapt_entropy: use the ``R^2`` rule.
         """
         min_entropy_loss = entropy_loss if min_entropy_loss is None else min_entropy_loss
-        if epsilon <= 0 or entropy_loss < 0 or min_entropy_loss < 0:
-            raise ValueError("epsilon must be > 0 and the entropy-loss bounds >= 0")
+        if not (np.isfinite(epsilon) and epsilon > 0) or not (entropy_loss >= 0 and min_entropy_loss >= 0):
+            raise ValueError(
+                f"epsilon must be a finite number > 0 and the entropy-loss bounds >= 0, got epsilon={epsilon!r}, "
+                f"entropy_loss={entropy_loss!r}, min_entropy_loss={min_entropy_loss!r}"
+            )
         self.epsilon = float(epsilon)
         self.entropy_loss = float(entropy_loss)
         self.min_entropy_loss = float(min_entropy_loss)
@@ -300,7 +304,20 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         default_pool = max(int(1.5 * n_features), 2 * self.population_size)
         if self.variant == "cas":
             default_pool = max(int(np.ceil(1.5 * n_features)), 8 * (self.dim + 1))
+        if pool_size is not None and (isinstance(pool_size, bool) or not isinstance(pool_size, (int, np.integer))):
+            raise ValueError(f"MORE: pool_size must be an integer or None, got {pool_size!r}")
         self.pool_size = int(pool_size or default_pool)
+        smallest = int(np.ceil(1.1 * n_features)) if self.variant == "cas" else 1
+        if self.pool_size < smallest:
+            raise ValueError(
+                f"MORE: pool_size={self.pool_size} is too small"
+                + (
+                    f": CAS-MORE fits its {self.model} model ({n_features} coefficients) from 1.1 times as many "
+                    f"samples, so pool_size must be at least {smallest} (or None: {default_pool})"
+                    if self.variant == "cas"
+                    else ": it must be at least 1"
+                )
+            )
         if ridge is not None and not (np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge must be a finite number >= 0, or None (cross-validated), got {ridge}")
         self.ridge = None if ridge is None else float(ridge)
@@ -325,6 +342,18 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         given = sorted(k for k, v in cas.items() if v is not None)
         if variant == "entropy" and given:
             raise ValueError(f"MORE: {', '.join(given)} belong to variant='cas' (CAS-MORE): pass variant='cas'")
+        entropy_args = dict(
+            entropy_loss=(self.entropy_loss, 0.1),
+            min_entropy_loss=(self.min_entropy_loss, self.entropy_loss),
+            max_entropy_loss=(self.max_entropy_loss, None),
+            adapt_entropy=(self.adapt_entropy, True),
+        )
+        changed = sorted(k for k, (value, default) in entropy_args.items() if value != default)
+        if variant == "cas" and changed:
+            raise ValueError(
+                f"MORE: {', '.join(changed)} belong to variant='entropy'; CAS-MORE sets its step size from the "
+                "evolution path (step_gain, max_entropy_step): drop them"
+            )
         d = self.dim
         defaults: dict[str, float | None] = dict(
             epsilon_cov=1.5 / (10.0 + d**1.5),
@@ -426,6 +455,10 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
     def _update_cas(self, thetas: np.ndarray, returns: np.ndarray) -> dict[str, float]:
         """CAS-MORE (see the class docstring): the mean and covariance sub-problems on the pool's model, then the
         step size from the evolution path."""
+        for key in ("epsilon", "epsilon_cov"):  # (a schedule may have set them)
+            value = getattr(self, key)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"MORE: {key} must be a finite number > 0, got {value!r}")
         old = self.dist
         self._add_to_pool(thetas, returns)
         form = self._cas_model_form()
@@ -494,33 +527,59 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
         return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self.model = "full"  # states written before the diagonal model existed
-        # states written before CAS-MORE: the entropy variant, CAS's defaults (unused by it)
+        """Restore a state, refusing (with the entry named) whatever a corrupted or crafted one may hold."""
+        d = self.dim
+        # states written before the diagonal model (full), before CAS-MORE (the entropy variant, CAS's defaults)
         defaults = dict(zip(CAS_ATTRIBUTES, ("entropy", *(getattr(self, k) for k in CAS_ATTRIBUTES[1:])), strict=True))
         state = {"model": "full", **defaults, **state}
-        if state["variant"] not in VARIANTS:
+        if not isinstance(state["variant"], str) or state["variant"] not in VARIANTS:
             raise ValueError(f"MORE state: variant must be one of {VARIANTS}, got {str(state['variant'])[:40]!r}")
         _check_cas({k: state[k] for k in CAS_ATTRIBUTES[1:]}, "MORE state: ")
-        path = np.asarray(state.get("path", np.zeros(self.dim)), dtype=np.float64)
-        target = float(state.get("path_target", 0.0))
-        if path.shape != (self.dim,) or not np.all(np.isfinite(path)) or not (np.isfinite(target) and target >= 0):
-            raise ValueError(
-                f"MORE state: the evolution path must be {self.dim} finite numbers and its target length a finite "
-                "number >= 0: the checkpoint is corrupted"
-            )
+        if not isinstance(state["model"], str) or state["model"] not in ("full", "diagonal"):
+            raise ValueError(f"MORE state: model must be 'full' or 'diagonal', got {str(state['model'])[:40]!r}")
+        if state["model"] == "full" and isinstance(self.dist, DiagGaussian):
+            raise ValueError("MORE state: a full model with a diagonal distribution: the checkpoint is corrupted")
+        epsilon: Any = state.get("epsilon")
+        pool_size: Any = state.get("pool_size")
+        ridge: Any = state.get("ridge")
+        if not _is_number(epsilon) or not (np.isfinite(epsilon) and epsilon > 0):
+            raise ValueError(f"MORE state: epsilon must be a finite number > 0, got {str(epsilon)[:40]}")
+        if isinstance(pool_size, bool) or not isinstance(pool_size, (int, np.integer)) or pool_size < 1:
+            raise ValueError(f"MORE state: pool_size must be an integer >= 1, got {str(pool_size)[:40]}")
+        if ridge is not None and (not _is_number(ridge) or not (np.isfinite(ridge) and ridge >= 0)):
+            raise ValueError(f"MORE state: ridge must be a finite number >= 0 or None, got {str(ridge)[:40]}")
+        if not isinstance(state.get("generation_offsets"), bool):
+            raise ValueError("MORE state: generation_offsets must be True or False")
+        limit = float(np.sqrt((2.0 - state["path_decay"]) / state["path_decay"])) * (1.0 + 1e-9)  # a straight path
+        path = _state_array(state.get("path", np.zeros(d)), "path", (d,), limit)
+        target = _state_array(state.get("path_target", 0.0), "path_target", (), limit)
+        if float(target) < 0:
+            raise ValueError("MORE state: path_target must be >= 0")
+        returns: Any = state.get("pool_r")
+        n = len(returns) if isinstance(returns, (list, tuple, np.ndarray)) and np.ndim(returns) == 1 else -1
+        if not 0 <= n <= int(pool_size):
+            raise ValueError(f"MORE state: pool_r must be a vector of at most pool_size={pool_size} returns")
+        pool_x = _state_array(state["pool_x"], "pool_x", (n, d))
+        pool_r = _state_array(state["pool_r"], "pool_r", (n,))
+        pool_g = _state_array(state["pool_g"], "pool_g", (n,), dtype=np.int64)
         super()._load_extra_state(state)
-        self._path, self._path_target = path, target
-        self._pool_x = np.asarray(state["pool_x"], dtype=np.float64)
-        self._pool_r = np.asarray(state["pool_r"], dtype=np.float64)
-        self._pool_g = np.asarray(state["pool_g"], dtype=np.int64)
+        self.pool_size = int(pool_size)
+        self._path, self._path_target = path, float(target)
+        self._pool_x, self._pool_r, self._pool_g = pool_x, pool_r, pool_g
         p = state.get("predictor")
+        if p is not None and not isinstance(p, dict):
+            raise ValueError("MORE state: predictor must be a dict or None")
         self._predictor = (
             None
             if p is None
             else (
-                QuadraticModel(np.asarray(p["quad"]), np.asarray(p["lin"]), float(p["const"])),
-                np.asarray(p["mean"]),
-                np.asarray(p["chol"]),
+                QuadraticModel(
+                    _state_array(p["quad"], "predictor.quad", (d,) if state["model"] == "diagonal" else (d, d)),
+                    _state_array(p["lin"], "predictor.lin", (d,)),
+                    float(_state_array(p["const"], "predictor.const", ())),
+                ),
+                _state_array(p["mean"], "predictor.mean", (d,)),
+                _state_array(p["chol"], "predictor.chol", (d,) if isinstance(self.dist, DiagGaussian) else (d, d)),
                 # states written before the winsorised scaling: the plain z-score (center 0, norm 1, no clipping)
                 ReturnScaling(
                     p.get("center", 0.0),
@@ -531,6 +590,38 @@ class MOREOptimizer(EntropyLossSchedule, SearchOptimizer):
                 ),
             )
         )
+
+
+def _is_number(value: Any) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _state_array(
+    value: Any, key: str, shape: tuple[int, ...], limit: float | None = None, dtype: type = np.float64
+) -> np.ndarray:
+    """An entry of a MORE state as a finite real array of ``shape`` (and ``|x| <= limit``), or a ValueError that names
+    the entry."""
+    try:
+        if isinstance(value, (str, bytes, dict)) or np.iscomplexobj(value):
+            raise TypeError
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"MORE state: {key} must be an array of real numbers: the checkpoint is corrupted") from None
+    if array.shape != shape or not np.all(np.isfinite(array)):
+        raise ValueError(
+            f"MORE state: {key} must be finite numbers of shape {shape}, got shape {array.shape}: the checkpoint is "
+            "corrupted"
+        )
+    if limit is not None and array.size and float(np.max(np.abs(array))) > limit:
+        raise ValueError(
+            f"MORE state: {key} exceeds {limit:.4g}, more than any run reaches: the checkpoint is corrupted"
+        )
+    if dtype is np.int64:
+        if not np.all(array == np.round(array)):
+            raise ValueError(f"MORE state: {key} must be integers: the checkpoint is corrupted")
+        return array.astype(np.int64)
+    return array
 
 
 def _check_cas(values: dict[str, Any], prefix: str = "MORE: ") -> None:
@@ -544,8 +635,8 @@ def _check_cas(values: dict[str, Any], prefix: str = "MORE: ") -> None:
     }
     for key, (text, ok) in ranges.items():
         value = values[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or not ok(value):
-            raise ValueError(f"{prefix}{key} must be a finite number {text}, got {str(value)[:40]}")
+        if not _is_number(value) or not np.isfinite(value) or not ok(value):
+            raise ValueError(f"{prefix}{key} must be a finite number {text}, got {str(value)[:40]!r}")
 
 
 def _r2(model: QuadraticModel, z: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) -> float:
