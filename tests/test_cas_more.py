@@ -346,3 +346,37 @@ def test_sb3_more_refuses_cas_arguments_it_cannot_use():
 
     with pytest.raises(ValueError, match="belong to variant='cas'"):
         MORE("LinearPolicy", PointEnv(), epsilon_cov=0.1)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("variant", "os.system", "variant must be one of"),
+        ("path", {"__t__": "class", "name": "os:system"}, "names the class .os:system. from outside"),
+        ("path", {"__t__": "ndarray", "dtype": "<f8", "shape": [10**9], "data": ""}, "shape|bytes|size"),
+        ("path_target", 1e308, "path_target exceeds"),
+        ("pool_size", -1, "pool_size must be an integer >= 1"),
+    ],
+)
+def test_crafted_cas_checkpoint_is_refused_by_load_checkpoint(tmp_path, key, value, message):
+    """A downloaded CAS-MORE zip whose search state was rewritten: refused with a named error, nothing imported,
+    and no memory spent on a claimed billion-entry path."""
+    import json
+    import zipfile
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_policysearch import MORE
+    from sb3_policysearch.common.checkpoint import STATE_ENTRY
+    from sb3_policysearch.hub import load_checkpoint
+    from tests.helpers import rewrite
+
+    env = make_vec_env("Pendulum-v1", n_envs=2)
+    MORE("LinearPolicy", env, seed=0, population_size=4, variant="cas").learn(2000).save(tmp_path / "honest.zip")
+    with zipfile.ZipFile(tmp_path / "honest.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    assert document["attributes"]["_search_state"]["variant"] == "cas"
+    document["attributes"]["_search_state"][key] = value
+    rewrite(tmp_path / "honest.zip", tmp_path / "bad.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match=message):
+        load_checkpoint(tmp_path / "bad.zip", algo=MORE, env=env)
