@@ -13,7 +13,6 @@ and evaluates the deterministic (mean) policy for 10 episodes on a fresh env see
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import pathlib
@@ -48,10 +47,8 @@ def run_cell(label: str, env_id: str, seed: int) -> dict[str, Any]:
     cfg = {**yaml.safe_load((CONFIGS / f"{algo}.yml").read_text())[env_id], **extra}
     n_envs, steps = int(cfg.pop("n_envs", 1)), int(float(cfg.pop("n_timesteps")))
     policy = cfg.pop("policy")
-    if "policy_kwargs" in cfg:  # "dict(net_arch=[8])", as rl-zoo writes it
-        call = ast.parse(cfg.pop("policy_kwargs"), mode="eval").body
-        assert isinstance(call, ast.Call)
-        cfg["policy_kwargs"] = {k.arg: ast.literal_eval(k.value) for k in call.keywords}
+    if "policy_kwargs" in cfg:
+        raise ValueError(f"{algo}'s {env_id} entry has policy_kwargs, which this benchmark does not parse")
     start = time.time()
     model = ps.ALGORITHMS[algo](policy, make_vec_env(env_id, n_envs=n_envs, seed=seed), seed=seed, **cfg)
     model.learn(steps)

@@ -574,7 +574,7 @@ def more_mean_step(quad: np.ndarray, lin: np.ndarray, epsilon: float) -> tuple[f
         s: float | None = 0.0
     else:
         largest = float(np.max(np.abs(b)))  # |b| without overflowing its squares
-        norm_b = largest * float(np.linalg.norm(b / largest)) if largest > 0 else 1e-300
+        norm_b = largest * float(np.linalg.norm(b / largest)) if largest > 0 else 0.0
         s = _decreasing_root(kl, epsilon, max(norm_b, 1e-300) / np.sqrt(2 * epsilon))
     if s is None:  # the hard case: lambda = e_top
         s = 0.0
