@@ -4,12 +4,16 @@ InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: LinearPolicy
+# raw observations and sigma 1.0: the running normalisation (the library default) drifts as the policy nears
+# the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md);
+# REPS 2e6: at 1e6 two of three seeds stayed at -556 and -1147
 Pendulum-v1:
   n_envs: 8
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 2e6
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[8])"
-  sigma: 0.5
+  sigma: 1.0
+  normalize_obs: false
 # 1e6 steps: at 3e5 (300 episodes) the search had not left Swimmer's ~250-300 plateau on every seed
 Swimmer-v5:
   n_envs: 8

@@ -4,12 +4,15 @@ InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: LinearPolicy
+# raw observations and sigma 1.0: the running normalisation (the library default) drifts as the policy nears
+# the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md)
 Pendulum-v1:
   n_envs: 8
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[8])"
-  sigma: 0.5
+  sigma: 1.0
+  normalize_obs: false
 Swimmer-v5:
   n_envs: 8
   n_timesteps: !!float 3e5
