@@ -4,7 +4,7 @@ InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: LinearPolicy
-# raw observations and sigma 1.0: the running normalisation (the library default) drifts as the policy nears
+# raw observations and sigma 1.0: the running normalisation (the library default) likely drifts as the policy nears
 # the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md)
 Pendulum-v1:
   n_envs: 8
