@@ -5,7 +5,9 @@ InvertedPendulum-v5:
   n_timesteps: !!float 3e4
   policy: LinearPolicy
 # raw observations and sigma 1.0: the running normalisation (the library default) likely drifts as the policy nears
-# the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md)
+# the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md); two
+# episodes per candidate, so that a generation does not rank every candidate on a single start state: with one,
+# seeds 3-5 (outside the table) gave -153, -571 and -625; with two, -212, -170 and -213
 Pendulum-v1:
   n_envs: 8
   n_timesteps: !!float 1e6
@@ -13,6 +15,7 @@ Pendulum-v1:
   policy_kwargs: "dict(net_arch=[8])"
   sigma: 1.0
   normalize_obs: false
+  n_episodes: 2
 Swimmer-v5:
   n_envs: 8
   n_timesteps: !!float 3e5
