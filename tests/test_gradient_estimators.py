@@ -102,21 +102,66 @@ def _loop_reinforce(psi, returns, baseline):
 
 
 def _loop_gpomdp(episodes, gamma, baseline):
-    """episodes: list of (scores (T_e, P), rewards (T_e,)); Peters & Schaal's GPOMDP with leave-one-out b_t."""
+    """episodes: list of (scores (T_e, P), rewards (T_e,)); Peters & Schaal's GPOMDP with leave-one-out b_t, every
+    episode padded to the longest one's length with r = 0 and its score sum frozen (its absorbing state)."""
     p = episodes[0][0].shape[1]
+    horizon = max(len(r) for _, r in episodes)
+
+    def c_r(s, r, t):  # score sum up to t and discounted reward at t, in the padded episode
+        return s[: t + 1].sum(0), (gamma**t * r[t] if t < len(r) else 0.0)
+
     g = np.zeros(p)
     for i, (s_i, r_i) in enumerate(episodes):
-        for t in range(len(r_i)):
-            c = s_i[: t + 1].sum(0)
+        for t in range(horizon):
+            c, term = c_r(s_i, r_i, t)
             if baseline == "none":
                 b = np.zeros(p)
             else:
-                others = [(s[: t + 1].sum(0), r[t]) for j, (s, r) in enumerate(episodes) if j != i and len(r) > t]
-                num = sum(cc**2 * gamma**t * rr for cc, rr in others)
-                den = sum(cc**2 for cc, _ in others)
-                b = num / den if others else np.zeros(p)
-            g += c * (gamma**t * r_i[t] - b)
+                others = [c_r(s, r, t) for j, (s, r) in enumerate(episodes) if j != i]
+                b = sum(cc**2 * rr for cc, rr in others) / sum(cc**2 for cc, _ in others)
+            g += c * (term - b)
     return g / len(episodes)
+
+
+def test_gpomdp_is_unbiased_when_episodes_end_early():
+    """A survival task in closed form: each step a Bernoulli policy ``p = sigmoid(theta)`` continues (action 1) or
+    ends the episode (action 0), a reward of 1 per step taken, horizon 4. ``J = sum_t gamma^t p^t``, so ``dJ/dtheta =
+    sum_t t gamma^t p^t (1 - p)``. The optimal baseline over the episodes still alive at ``t`` equals ``gamma^t``
+    and cancels every alive sample's term: that estimator was exactly 0. Padding the ended episodes to the horizon
+    (their absorbing state) keeps it unbiased: the mean over 400 batches of 50 episodes lies within 4 standard
+    errors of the exact gradient."""
+    rng = np.random.default_rng(0)
+    theta, gamma, horizon, n_episodes, n_batches = 0.7, 0.9, 4, 50, 400
+    p = 1.0 / (1.0 + np.exp(-theta))
+    exact = sum(t * gamma**t * p**t * (1 - p) for t in range(horizon))
+    estimates = []
+    for _ in range(n_batches):
+        scores, segment, timesteps = [], [], []
+        for e in range(n_episodes):
+            for t in range(horizon):
+                go_on = rng.random() < p
+                scores.append(1 - p if go_on else -p)  # d log pi(a) / d theta of a Bernoulli(sigmoid(theta))
+                segment.append(e)
+                timesteps.append(t)
+                if not go_on:
+                    break
+        timesteps_t = th.as_tensor(timesteps)
+        estimates.append(
+            float(
+                gpomdp_gradient(
+                    th.as_tensor(scores, dtype=th.float64)[:, None],
+                    th.as_tensor(segment),
+                    timesteps_t,
+                    th.ones(len(scores), dtype=th.float64),
+                    gamma ** timesteps_t.double(),
+                    n_episodes,
+                    "optimal",
+                )[0]
+            )
+        )
+    mean, se = np.mean(estimates), np.std(estimates, ddof=1) / np.sqrt(n_batches)
+    assert abs(mean - exact) < 4 * se, (mean, exact, se)
+    assert se < 0.1 * exact  # the interval excludes 0: the alive-only estimator would fail
 
 
 @pytest.mark.parametrize("baseline", ["none", "mean", "optimal"])

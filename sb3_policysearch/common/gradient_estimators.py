@@ -10,7 +10,11 @@ All estimate ``grad J`` for ``J = E[sum_t gamma^t r_t]`` from ``E`` episodes, gi
 * GPOMDP (Baxter & Bartlett 2001): ``g = 1/E sum_e sum_t (sum_{j <= t} s_j) (gamma^t r_t - b_t)``, the reward at
   ``t`` weighted by the scores before it only, with the time-dependent optimal baseline
   ``b_th = sum_e c_eth^2 gamma^t r_et / sum_e c_eth^2``, ``c_et = sum_{j <= t} s_ej`` (Peters & Schaal 2008, eq.
-  12).
+  12). Episodes of a batch may end at different times (a fall, a goal): the sums over ``t`` then run to the
+  batch's longest episode, an ended episode sitting in its absorbing state with ``r_t = 0`` and its score frozen at
+  ``c_e,T_e-1`` (no actions after the end). Summing over the episodes still alive at ``t`` only would make the
+  baseline term ``b_t sum_e 1[T_e > t] c_et`` correlate with survival, which depends on the actions: biased, and on
+  a task that pays 1 per step alive it cancels the whole gradient (``b_t = gamma^t`` exactly).
 
 Each episode's baseline is estimated from the *other* episodes of the batch (leave-one-out), which keeps the
 estimators unbiased: a baseline fitted on the episode it is subtracted from correlates with its score (measured on
@@ -198,10 +202,13 @@ def gpomdp_gradient(
     n_episodes: int,
     baseline: str = "optimal",
 ) -> th.Tensor:
-    """GPOMDP's estimate of ``grad J`` with no or the time-dependent optimal baseline (module docstring).
+    """GPOMDP's estimate of ``grad J`` with no or the time-dependent optimal baseline (module docstring): ``g = 1/E
+    sum_e sum_{t < T} c_et (gamma^t r_et - b_t^(-e))`` with ``T`` the batch's longest episode and, for ``t >= T_e``
+    (episode ``e`` ended), ``r_et = 0`` and ``c_et = c_e,T_e-1``.
 
-    :param scores: per-sample scores ``(n, P)``; the samples of an episode contiguous and in time order.
-    :param segment: episode index of each sample ``(n,)``.
+    :param scores: per-sample scores ``(n, P)``; the samples of an episode contiguous and in time order, from
+        ``t = 0`` to its end.
+    :param segment: episode index of each sample ``(n,)``, in ``[0, n_episodes)``.
     :param timesteps: time step of each sample ``(n,)``.
     :param rewards: ``r_t`` ``(n,)``.
     :param discounts: ``gamma^t`` ``(n,)``.
@@ -209,6 +216,8 @@ def gpomdp_gradient(
     :param baseline: ``"none"`` or ``"optimal"``.
     :return: ``(P,)`` gradient estimate.
     """
+    if baseline not in ("none", "optimal"):
+        raise ValueError(f"unknown baseline {baseline!r} for GPOMDP's estimator: use 'none' or 'optimal'")
     cumulative = th.cumsum(scores, dim=0)
     first = th.ones_like(segment, dtype=th.bool)
     first[1:] = segment[1:] != segment[:-1]
@@ -216,16 +225,23 @@ def gpomdp_gradient(
     before_episode = (cumulative - scores)[starts][th.cumsum(first.long(), 0) - 1]
     c = cumulative - before_episode  # c_t = sum_{j <= t} s_j within the episode
     term = (discounts * rewards)[:, None]
-    if baseline == "none":
-        b = th.zeros(1, 1, dtype=scores.dtype, device=scores.device)
-    elif baseline == "optimal":
-        n_times = int(timesteps.max()) + 1
-        c2 = c**2
-        zeros = th.zeros((n_times, c.shape[1]), dtype=c.dtype, device=c.device)
-        num = zeros.index_add(0, timesteps, c2 * term)
-        den = zeros.index_add(0, timesteps, c2)
-        # leave-one-out; where the sample dominates its time step the difference is unreliable and b falls to 0
-        b = _safe_ratio(num[timesteps] - c2 * term, den[timesteps] - c2, den[timesteps])
-    else:
-        raise ValueError(f"unknown baseline {baseline!r} for GPOMDP's estimator: use 'none' or 'optimal'")
-    return (c * (term - b)).sum(0) / n_episodes
+    if baseline == "none":  # an ended episode adds c_e,T_e-1 * (0 - 0)
+        return (c * term).sum(0) / n_episodes
+    last = th.ones_like(first)
+    last[:-1] = first[1:]
+    final_c = c[last]  # c_e,T_e-1 of each episode (in sample order)
+    ends = timesteps[last] + 1  # T_e
+    n_times = int(timesteps.max()) + 1  # T
+    c2, final_c2 = c**2, final_c**2
+    zeros = th.zeros((n_times + 1, c.shape[1]), dtype=c.dtype, device=c.device)
+    num = zeros[:n_times].index_add(0, timesteps, c2 * term)  # ended episodes add r = 0
+    # an episode that ended at T_e adds its final c^2 to the denominators of T_e, ..., T - 1
+    den = zeros[:n_times].index_add(0, timesteps, c2) + th.cumsum(zeros.index_add(0, ends, final_c2), 0)[:n_times]
+    # leave-one-out; where the sample dominates its time step the difference is unreliable and b falls to 0
+    b = _safe_ratio(num[timesteps] - c2 * term, den[timesteps] - c2, den[timesteps])
+    g = (c * (term - b)).sum(0)
+    for e in th.nonzero(ends < n_times).flatten().tolist():  # ended episodes: absorbing steps T_e, ..., T - 1
+        t0 = int(ends[e])
+        b_absorbed = _safe_ratio(num[t0:], den[t0:] - final_c2[e], den[t0:])
+        g -= final_c[e] * b_absorbed.sum(0)
+    return g / n_episodes
