@@ -123,6 +123,19 @@ def _loop_gpomdp(episodes, gamma, baseline):
     return g / len(episodes)
 
 
+def test_gpomdp_computes_in_float64():
+    """Leave-one-out sums are totals minus the sample: in float32 a dominant episode leaves the others' share
+    below the resolution (found in review: 0.3331 in float32 against the exact 0.6664)."""
+    args = (th.arange(3), th.zeros(3, dtype=th.long))
+    scores, rewards = th.tensor([[1.0], [2e-4], [2e-4]]), th.tensor([1.0, -1.0, -1.0])
+    expected = _loop_gpomdp(
+        [(scores[i : i + 1].double().numpy(), rewards[i : i + 1].double().numpy()) for i in range(3)], 1.0, "optimal"
+    )
+    got = gpomdp_gradient(scores.float(), *args, rewards.float(), th.ones(3), 3, "optimal")
+    assert got.dtype == th.float64
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-6)
+
+
 def test_gpomdp_is_unbiased_when_episodes_end_early():
     """A survival task in closed form: each step a Bernoulli policy ``p = sigmoid(theta)`` continues (action 1) or
     ends the episode (action 0), a reward of 1 per step taken, horizon 4. ``J = sum_t gamma^t p^t``, so ``dJ/dtheta =

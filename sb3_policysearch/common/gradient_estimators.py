@@ -204,7 +204,9 @@ def gpomdp_gradient(
 ) -> th.Tensor:
     """GPOMDP's estimate of ``grad J`` with no or the time-dependent optimal baseline (module docstring): ``g = 1/E
     sum_e sum_{t < T} c_et (gamma^t r_et - b_t^(-e))`` with ``T`` the batch's longest episode and, for ``t >= T_e``
-    (episode ``e`` ended), ``r_et = 0`` and ``c_et = c_e,T_e-1``.
+    (episode ``e`` ended), ``r_et = 0`` and ``c_et = c_e,T_e-1``. Each ended episode costs one ``(T - T_e, P)``
+    pass over its absorbing steps: up to ``E`` times the cost of the samples themselves when one episode is long and
+    the others short (measured in review: 0.8 s against 8.8 s for 40 episodes, one of 1000 steps, ``P = 4546``).
 
     :param scores: per-sample scores ``(n, P)``; the samples of an episode contiguous and in time order, from
         ``t = 0`` to its end.
@@ -214,10 +216,12 @@ def gpomdp_gradient(
     :param discounts: ``gamma^t`` ``(n,)``.
     :param n_episodes: ``E``.
     :param baseline: ``"none"`` or ``"optimal"``.
-    :return: ``(P,)`` gradient estimate.
+    :return: ``(P,)`` gradient estimate, in float64 (the leave-one-out sums are differences of totals, which float32
+        cannot resolve).
     """
     if baseline not in ("none", "optimal"):
         raise ValueError(f"unknown baseline {baseline!r} for GPOMDP's estimator: use 'none' or 'optimal'")
+    scores, rewards, discounts = scores.double(), rewards.double(), discounts.double()
     cumulative = th.cumsum(scores, dim=0)
     first = th.ones_like(segment, dtype=th.bool)
     first[1:] = segment[1:] != segment[:-1]
