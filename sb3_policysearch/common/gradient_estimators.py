@@ -206,7 +206,8 @@ def gpomdp_gradient(
     sum_e sum_{t < T} c_et (gamma^t r_et - b_t^(-e))`` with ``T`` the batch's longest episode and, for ``t >= T_e``
     (episode ``e`` ended), ``r_et = 0`` and ``c_et = c_e,T_e-1``. Each ended episode costs one ``(T - T_e, P)``
     pass over its absorbing steps: up to ``E`` times the cost of the samples themselves when one episode is long and
-    the others short (measured in review: 0.8 s against 8.8 s for 40 episodes, one of 1000 steps, ``P = 4546``).
+    the others short (measured in review, 40 episodes, one of 1000 steps, ``P = 4546``: 8.8 s, where the alive-only
+    sums took 0.8 s).
 
     :param scores: per-sample scores ``(n, P)``; the samples of an episode contiguous and in time order, from
         ``t = 0`` to its end.
@@ -237,10 +238,9 @@ def gpomdp_gradient(
     ends = timesteps[last] + 1  # T_e
     n_times = int(timesteps.max()) + 1  # T
     c2, final_c2 = c**2, final_c**2
-    zeros = th.zeros((n_times + 1, c.shape[1]), dtype=c.dtype, device=c.device)
-    num = zeros[:n_times].index_add(0, timesteps, c2 * term)  # ended episodes add r = 0
+    num = segment_sums(c2 * term, timesteps, n_times)  # per time step; ended episodes add r = 0
     # an episode that ended at T_e adds its final c^2 to the denominators of T_e, ..., T - 1
-    den = zeros[:n_times].index_add(0, timesteps, c2) + th.cumsum(zeros.index_add(0, ends, final_c2), 0)[:n_times]
+    den = segment_sums(c2, timesteps, n_times) + th.cumsum(segment_sums(final_c2, ends, n_times + 1), 0)[:n_times]
     # leave-one-out; where the sample dominates its time step the difference is unreliable and b falls to 0
     b = _safe_ratio(num[timesteps] - c2 * term, den[timesteps] - c2, den[timesteps])
     g = (c * (term - b)).sum(0)
