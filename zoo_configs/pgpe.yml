@@ -4,14 +4,14 @@ InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: LinearPolicy
-# raw observations and sigma 1.0: the running normalisation (the library default) likely drifts as the policy nears
-# the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md)
+# raw observations: the running normalisation (the library default) likely drifts as the policy nears the top,
+# and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md); sigma 0.5 (the
+# library default): every seed swings up (-200, -296, -230), where from 1.0 seed 1 ended at -857 (-106 and -169)
 Pendulum-v1:
   n_envs: 8
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[8])"
-  sigma: 1.0
   normalize_obs: false
 # 1e6 steps: at 3e5 (300 episodes) the search had not left Swimmer's ~250-300 plateau on every seed
 Swimmer-v5:

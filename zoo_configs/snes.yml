@@ -4,14 +4,14 @@ InvertedPendulum-v5:
   n_envs: 8
   n_timesteps: !!float 3e4
   policy: LinearPolicy
-# raw observations and sigma 1.0: the running normalisation (the library default) likely drifts as the policy nears
-# the top, and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md)
+# raw observations: the running normalisation (the library default) likely drifts as the policy nears the top,
+# and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md); sigma 0.5 (the
+# library default) and 2e6 steps: from 1.0, seed 2 ended at -306 at 1e6; from 0.5, seed 1 at -272 at 1e6
 Pendulum-v1:
   n_envs: 8
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 2e6
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[8])"
-  sigma: 1.0
   normalize_obs: false
 Swimmer-v5:
   n_envs: 8
