@@ -302,6 +302,40 @@ def test_on_stop_restart_reinitialises_other_optimizers():
         CEM("LinearPolicy", venv(), on_stop="ignore")
 
 
+@pytest.mark.parametrize(
+    ("value", "found"),
+    [
+        (np.zeros(3), r"an array of shape \(3,\)"),
+        (np.zeros((6, 2)), r"an array of shape \(6, 2\)"),
+        (np.array([0.0, np.nan, 0, 0, 0, 0]), "a vector with NaN, inf or entries beyond float32"),
+        (np.array([0.0, 1e39, 0, 0, 0, 0]), "a vector with NaN, inf or entries beyond float32"),
+        (np.ones(6, dtype=bool), "a ndarray of dtype bool"),
+        ("zeros", "a str"),
+    ],
+)
+def test_crafted_initial_search_mean_is_refused_at_load(tmp_path, value, found):
+    """The saved initial mean, where ``on_stop="restart"`` starts the search again, rewritten in a downloaded zip:
+    refused by ``load_checkpoint`` with an error that names it, not at a restart deep into training (before the
+    check a wrong length loaded, and the first restart raised from inside the optimizer; a 2-D one was flattened)."""
+    import json
+    import zipfile
+
+    from sb3_policysearch.common.safe_state import STATE_ENTRY, encode
+    from sb3_policysearch.hub import load_checkpoint
+    from tests.helpers import rewrite
+
+    model = CEM("LinearPolicy", venv(), seed=0, population_size=4, on_stop="restart")
+    assert model.actor.dim == 6
+    model.learn(64).save(tmp_path / "honest.zip")
+    with zipfile.ZipFile(tmp_path / "honest.zip") as archive:
+        document = json.loads(archive.read(STATE_ENTRY))
+    np.testing.assert_array_equal(load_checkpoint(tmp_path / "honest.zip")._initial_search_mean, np.zeros(6))
+    document["attributes"]["_initial_search_mean"] = encode(value)
+    rewrite(tmp_path / "honest.zip", tmp_path / "bad.zip", {STATE_ENTRY: json.dumps(document).encode()})
+    with pytest.raises(ValueError, match=rf"bad.zip: the saved initial search mean .*holds {found}"):
+        load_checkpoint(tmp_path / "bad.zip", env=venv())
+
+
 def test_numerical_failure_of_an_update_names_the_optimizer():
     model = CMAES("LinearPolicy", venv(), seed=0)
 

@@ -110,6 +110,30 @@ def describe_search(optimizer: Any) -> str:
     return ", ".join(parts)
 
 
+def _checked_initial_mean(value: Any, dim: int) -> np.ndarray:
+    """A saved initial search mean (where ``on_stop="restart"`` starts again), refused unless it is a finite real
+    vector of the actor's length.
+
+    :param value: what the checkpoint holds.
+    :param dim: the actor's number of parameters.
+    :return: the vector as float64 ``(dim,)``.
+    :raises ValueError: naming what is wrong (the checkpoint is corrupted, or not of this policy).
+    """
+    if not isinstance(value, np.ndarray) or value.dtype.kind not in "iuf":
+        found = f"a {type(value).__name__}" + (f" of dtype {value.dtype}" if isinstance(value, np.ndarray) else "")
+    elif value.shape != (dim,):
+        found = f"an array of shape {value.shape}"
+    elif not bool(np.all(np.abs(value) <= _FLOAT32_MAX)):
+        found = "a vector with NaN, inf or entries beyond float32"
+    else:
+        return value.astype(np.float64)
+    raise ValueError(
+        f"the saved initial search mean (_initial_search_mean, where on_stop='restart' starts the search again) "
+        f"must be a finite real vector of the actor's {dim} parameters; the checkpoint holds {found}: it is "
+        "corrupted or was saved for another policy"
+    )
+
+
 def check_action_space(action_space: spaces.Space) -> None:
     """Reject action spaces that episodic search cannot act in.
 
@@ -406,8 +430,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         #: the actor vector the engine last wrote into the policy (a different one at learn(): the user changed it)
         self._written_actor = self.actor.get_vector()
         seeds = np.random.SeedSequence(self.seed).spawn(2)
-        if self._initial_search_mean is None:  # (a loaded model keeps the one it was trained from)
+        if self._initial_search_mean is None:
             self._initial_search_mean = self.actor.get_vector()
+        else:  # a loaded model keeps the one it was trained from (read from a file: checked before it is used)
+            self._initial_search_mean = _checked_initial_mean(self._initial_search_mean, self.actor.dim)
         self.search = self._make_search(self.actor.get_vector(), int(seeds[0].generate_state(1)[0]), None)
         if self._search_state is not None:  # restored by load()
             self.search.load_state_dict(self._search_state)
