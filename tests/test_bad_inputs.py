@@ -309,14 +309,16 @@ def test_on_stop_restart_reinitialises_other_optimizers():
         (np.zeros((6, 2)), r"an array of shape \(6, 2\)"),
         (np.array([0.0, np.nan, 0, 0, 0, 0]), "a vector with NaN, inf or entries beyond float32"),
         (np.array([0.0, 1e39, 0, 0, 0, 0]), "a vector with NaN, inf or entries beyond float32"),
-        (np.ones(6, dtype=bool), "a ndarray of dtype bool"),
-        ("zeros", "a str"),
+        (np.ones(6, dtype=bool), "an array of dtype bool"),
+        ("zeros", "an object of type str"),
+        (np.array([0, np.inf, 0, 0, 0, 0], dtype=np.float16), "a vector with NaN, inf or entries beyond float32"),
     ],
 )
 def test_crafted_initial_search_mean_is_refused_at_load(tmp_path, value, found):
     """The saved initial mean, where ``on_stop="restart"`` starts the search again, rewritten in a downloaded zip:
     refused by ``load_checkpoint`` with an error that names it, not at a restart deep into training (before the
-    check a wrong length loaded, and the first restart raised from inside the optimizer; a 2-D one was flattened)."""
+    check a wrong length loaded, and the first restart raised from inside the optimizer; a 2-D one was flattened).
+    A float16 inf is compared in float64: under NumPy 2 the float32 bound would round to float16 inf."""
     import json
     import zipfile
 

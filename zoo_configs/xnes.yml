@@ -6,8 +6,8 @@ InvertedPendulum-v5:
   policy: LinearPolicy
 # raw observations: the running normalisation (the library default) likely drifts as the policy nears the top,
 # and the medians were -268 to -966 with it (benchmarks/results/zoo_configs.md, docs/zoo.md); two episodes per
-# candidate, so that a generation does not rank every candidate on a single start state (seed 1 stayed at -818
-# with one); sigma 0.5 (the library default): from 1.0, seed 2 ended at -492
+# candidate, so that a generation does not rank every candidate on a single start state (from sigma 1.0, seed 1
+# stayed at -818 with one); sigma 0.5 (the library default): from 1.0, seed 2 ended at -492
 Pendulum-v1:
   n_envs: 8
   n_timesteps: !!float 1e6

@@ -119,14 +119,17 @@ def _checked_initial_mean(value: Any, dim: int) -> np.ndarray:
     :return: the vector as float64 ``(dim,)``.
     :raises ValueError: naming what is wrong (the checkpoint is corrupted, or not of this policy).
     """
-    if not isinstance(value, np.ndarray) or value.dtype.kind not in "iuf":
-        found = f"a {type(value).__name__}" + (f" of dtype {value.dtype}" if isinstance(value, np.ndarray) else "")
+    if not isinstance(value, np.ndarray):
+        found = f"an object of type {type(value).__name__}"
+    elif value.dtype.kind not in "iuf":
+        found = f"an array of dtype {value.dtype}"
     elif value.shape != (dim,):
         found = f"an array of shape {value.shape}"
-    elif not bool(np.all(np.abs(value) <= _FLOAT32_MAX)):
-        found = "a vector with NaN, inf or entries beyond float32"
     else:
-        return value.astype(np.float64)
+        vector = value.astype(np.float64)  # (compared in float64: a float16 bound would round to inf)
+        if bool(np.all(np.abs(vector) <= _FLOAT32_MAX)):
+            return vector
+        found = "a vector with NaN, inf or entries beyond float32"
     raise ValueError(
         f"the saved initial search mean (_initial_search_mean, where on_stop='restart' starts the search again) "
         f"must be a finite real vector of the actor's {dim} parameters; the checkpoint holds {found}: it is "
