@@ -74,7 +74,10 @@ def run(name: str) -> dict[str, Any]:
     else:
         env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
         rollout = {"n_episodes": 2} if "n_episodes" in inspect.signature(cls).parameters else {"n_steps": 128}
-        model = cls("MlpPolicy", env, seed=0, policy_kwargs={"net_arch": [16]}, device="cpu", **rollout)
+        if "MlpPolicy" in cls.policy_aliases:
+            model = cls("MlpPolicy", env, seed=0, policy_kwargs={"net_arch": [16]}, device="cpu", **rollout)
+        else:  # MOTO: its own time-varying policy
+            model = cls(next(iter(cls.policy_aliases)), env, seed=0, device="cpu", n_episodes=4)
         budget = 2 * 200 * 3
     counter = StepCounter(env)
     with warnings.catch_warnings():

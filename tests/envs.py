@@ -58,3 +58,44 @@ class Box2x2ActionEnv(gym.Env):
         self.obs = self.np_random.uniform(-1, 1, 2).astype(np.float32)
         end = self.t >= self.horizon
         return self.obs, reward, end and self.terminate, end and not self.terminate, {}
+
+
+class ContextPointEnv(gym.Env):
+    """A 1-D reaching task with a goal drawn at reset (the context, observation entry 1) and episodes of 8 to 19
+    steps (drawn at reset)."""
+
+    observation_space = spaces.Box(-5.0, 5.0, (2,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.goal = float(self.np_random.uniform(-2, 2))
+        self.x, self.t, self.length = 0.0, 0, int(self.np_random.integers(8, 20))
+        return self._obs(), {}
+
+    def _obs(self):
+        return np.array([self.x, self.goal], np.float32)
+
+    def step(self, action):
+        self.x += 0.3 * float(np.asarray(action)[0])
+        self.t += 1
+        done = self.t >= self.length
+        return self._obs(), -abs(self.x - self.goal), False, done, {"is_success": abs(self.x - self.goal) < 0.3}
+
+
+class CrashingPointEnv(PointEnv):
+    """A PointEnv whose process dies (``os._exit``) at step 3 of an episode: once (when ``marker`` does not exist
+    yet; it is created then), or every time (``marker`` None)."""
+
+    def __init__(self, marker: str | None = None):
+        super().__init__()
+        self.marker = marker
+
+    def step(self, action):
+        import os
+
+        if self.t == 2 and (self.marker is None or not os.path.exists(self.marker)):
+            if self.marker is not None:
+                open(self.marker, "w").close()
+            os._exit(1)
+        return super().step(action)

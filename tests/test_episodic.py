@@ -68,6 +68,15 @@ FORWARD_CASES = [
         {"net_arch": [8], "activation_fn": nn.GELU},
         False,
     ),
+    *(
+        (
+            "MlpPolicy",
+            lambda n: make_vec_env("Pendulum-v1", n_envs=n, seed=0),
+            {"net_arch": [8, 8], "activation_fn": activation},
+            True,
+        )
+        for activation in (nn.ELU, nn.LeakyReLU, nn.SiLU, nn.ReLU6)
+    ),
 ]
 
 

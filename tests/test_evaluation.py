@@ -233,3 +233,70 @@ def test_cnn_policy_on_channel_last_images():
     # a generation of candidates, each a 4-step episode, all counted
     assert model.num_timesteps % 4 == 0 and model.num_timesteps >= 40
     assert [ep["l"] for ep in model.ep_info_buffer] == [4] * (model.num_timesteps // 4)
+
+
+class RecordingEvaluator:
+    """A population evaluator that plays locally and records what the engine handed it (the seam of issue 19)."""
+
+    def __init__(self, shift_seeds: int = 0) -> None:
+        from sb3_policysearch.episodic.evaluation import LocalPopulationEvaluator
+
+        self.local = LocalPopulationEvaluator()
+        self.shift_seeds = shift_seeds
+        self.seeds: list[np.ndarray] = []
+        self.setups = 0
+
+    def setup(self, setup) -> None:
+        self.setups += 1
+        self.local.setup(setup)
+
+    def evaluate(self, generation, hooks):
+        from dataclasses import replace
+
+        self.seeds.append(generation.seeds.copy())
+        return self.local.evaluate(replace(generation, seeds=generation.seeds + self.shift_seeds), hooks)
+
+    def close(self) -> None:
+        pass
+
+
+def test_custom_population_evaluator_sees_seeds_and_matches_local():
+    """The engine draws every job's seed and hands it over; an evaluator that plays them gives the local result,
+    and one that plays other seeds does not (the seeds are what it plays)."""
+
+    def run(evaluator):
+        model = CMAES("LinearPolicy", _venv(), seed=3, population_size=6, sigma=0.5, population_evaluator=evaluator)
+        model.learn(300)
+        return model
+
+    default = run(None)
+    recorder = RecordingEvaluator()
+    recorded = run(recorder)
+    assert np.array_equal(recorded.actor.get_vector(), default.actor.get_vector())
+    assert [ep["r"] for ep in recorded.ep_info_buffer] == [ep["r"] for ep in default.ep_info_buffer]
+    assert len(recorder.seeds) == recorded.n_generations == recorder.setups
+    # common random numbers: one seed per generation, shared by its 6 jobs, and a new one each generation
+    assert all(s.shape == (6,) and len(set(s.tolist())) == 1 for s in recorder.seeds)
+    assert len({int(s[0]) for s in recorder.seeds}) == len(recorder.seeds)
+    shifted = run(RecordingEvaluator(shift_seeds=1))
+    assert [ep["r"] for ep in shifted.ep_info_buffer] != [ep["r"] for ep in default.ep_info_buffer]
+
+
+def test_population_evaluator_is_not_saved_and_load_accepts_one(tmp_path):
+    import zipfile
+
+    recorder = RecordingEvaluator()
+    model = CMAES("LinearPolicy", _venv(), seed=3, population_size=6, sigma=0.5, population_evaluator=recorder)
+    model.learn(100)
+    model.save(tmp_path / "m.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as archive:
+        data = archive.read("data").decode()
+    assert "population_evaluator" not in data and "RecordingEvaluator" not in data
+    n_before = len(recorder.seeds)
+    again = RecordingEvaluator()
+    loaded = CMAES.load(tmp_path / "m.zip", env=_venv(), population_evaluator=again)
+    assert loaded.population_evaluator is again
+    loaded.learn(100, reset_num_timesteps=False)
+    assert again.seeds and len(recorder.seeds) == n_before
+    plain = CMAES.load(tmp_path / "m.zip", env=_venv())
+    assert plain.population_evaluator is None

@@ -26,6 +26,7 @@ LAYERS = {
     "trpo": 3,
     "moto": 3,
     "hub": 4,
+    "distributed": 4,
     "zoo": 5,
     "train": 6,
     "enjoy": 6,

@@ -8,12 +8,14 @@ merged afterwards from the observations that the generation visited. A generatio
 
 from __future__ import annotations
 
+from copy import deepcopy
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["ObsNormalizer"]
+__all__ = ["JobMoments", "ObsNormalizer"]
 
 _NON_FINITE = (
     "the pending observations hold NaN or inf entries (or values whose squares overflow float64): they were "
@@ -22,11 +24,30 @@ _NON_FINITE = (
 )
 
 
+@dataclass
+class JobMoments:
+    """The pending observation sums of finished jobs (episodes), one row per job, of one statistics group.
+
+    :param jobs: the job ids ``(m,)``.
+    :param n: observations per job ``(m,)``.
+    :param sums: their sums ``(m, *shape)`` (float64).
+    :param sumsqs: the sums of their squares ``(m, *shape)``.
+    """
+
+    jobs: np.ndarray
+    n: np.ndarray
+    sums: np.ndarray
+    sumsqs: np.ndarray
+
+
 class _Moments:
     """Running mean and variance with Chan et al.'s parallel merge.
 
     Pending observations are summed per batch row (per VecEnv slot) without reductions, which keeps the
-    per-step cost to three ufunc calls; rows are reduced once, at :meth:`commit`.
+    per-step cost to three ufunc calls. When a row's job ends, :meth:`close_rows` moves the row's sums to a
+    per-job table and zeroes the row; :meth:`commit` reduces the jobs' rows sorted by job id (then any open rows).
+    A job's sums are elementwise float64 sums from zero, whatever slot it played in, and the reduction runs over
+    the same array, so the statistics do not depend on how the jobs were laid out over slots or machines.
     """
 
     def __init__(self, shape: tuple[int, ...]):
@@ -38,6 +59,7 @@ class _Moments:
         self._sumsq: np.ndarray | None = None
         self._n: np.ndarray | None = None  # (rows,)
         self._where_shape: tuple[int, ...] = ()  # a row mask's shape against the pending sums
+        self._closed: list[JobMoments] = []  # finished jobs' rows
 
     def accumulate(self, batch: np.ndarray, mask: np.ndarray | None) -> None:
         rows = batch.shape[0]
@@ -58,30 +80,62 @@ class _Moments:
             np.add(self._sumsq, np.square(batch, dtype=np.float64), out=self._sumsq, where=where)
             self._n += mask
 
-    def discard(self) -> None:
-        self._sum = self._sumsq = self._n = None
-
-    def pending_finite(self) -> bool:
-        return all(p is None or bool(np.isfinite(p).all()) for p in (self._sum, self._sumsq))
-
-    def commit(self) -> None:
+    def close_rows(self, rows: list[int], jobs: list[int]) -> None:
         if self._sum is None or self._sumsq is None or self._n is None:
             return
-        n = float(self._n.sum())
+        index = np.asarray(rows, dtype=np.int64)
+        self._closed.append(
+            JobMoments(
+                np.asarray(jobs, dtype=np.int64), self._n[index], self._sum[index], self._sumsq[index]
+            )  # fancy indexing copies
+        )
+        self._sum[index] = 0.0
+        self._sumsq[index] = 0.0
+        self._n[index] = 0.0
+
+    def take_jobs(self) -> JobMoments:
+        closed, self._closed = self._closed, []
+        if not closed:
+            empty = np.zeros((0, *self.shape))
+            return JobMoments(np.zeros(0, dtype=np.int64), np.zeros(0), empty, empty.copy())
+        return JobMoments(*(np.concatenate([getattr(c, f) for c in closed]) for f in ("jobs", "n", "sums", "sumsqs")))
+
+    def add_jobs(self, jobs: JobMoments) -> None:
+        self._closed.append(jobs)
+
+    def discard(self) -> None:
+        self._sum = self._sumsq = self._n = None
+        self._closed = []
+
+    def pending_finite(self) -> bool:
+        arrays = [p for p in (self._sum, self._sumsq) if p is not None]
+        arrays += [a for c in self._closed for a in (c.sums, c.sumsqs)]
+        return all(bool(np.isfinite(a).all()) for a in arrays)
+
+    def commit(self) -> None:
+        jobs = self.take_jobs()
+        order = np.argsort(jobs.jobs, kind="stable")
+        sums, sumsqs, counts = [jobs.sums[order]], [jobs.sumsqs[order]], [jobs.n[order]]
+        if self._sum is not None and self._sumsq is not None and self._n is not None:
+            open_rows = self._n > 0
+            sums.append(self._sum[open_rows])
+            sumsqs.append(self._sumsq[open_rows])
+            counts.append(self._n[open_rows])
+        self.discard()
+        n = float(np.concatenate(counts).sum())
         if n == 0:
             return
-        if not self.pending_finite():
-            self.discard()
+        total, total_sq = np.concatenate(sums).sum(axis=0), np.concatenate(sumsqs).sum(axis=0)
+        if not (np.isfinite(total).all() and np.isfinite(total_sq).all()):
             raise ValueError(_NON_FINITE)
-        b_mean = self._sum.sum(axis=0) / n
-        b_var = np.maximum(self._sumsq.sum(axis=0) / n - b_mean**2, 0.0)
+        b_mean = total / n
+        b_var = np.maximum(total_sq / n - b_mean**2, 0.0)
         total = self.count + n
         delta = b_mean - self.mean
         m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
         self.mean = self.mean + delta * n / total
         self.var = m2 / total
         self.count = total
-        self._sum = self._sumsq = self._n = None
 
 
 class ObsNormalizer:
@@ -165,13 +219,63 @@ class ObsNormalizer:
         for k in self.keys:
             self.moments[k].accumulate(obs if k is None else obs[k], mask)
 
+    def _unique(self) -> list[_Moments]:
+        """One entry per statistics group (shared keys are one group), in a fixed order."""
+        return list({id(m): m for m in self.moments.values()}.values())
+
+    def close_rows(self, rows: list[int], jobs: list[int]) -> None:
+        """The jobs playing in ``rows`` have ended: set their pending sums aside, per job, and zero the rows for
+        the next jobs (the merge at :meth:`commit` then follows job order, not slots).
+
+        :param rows: batch rows (VecEnv slots).
+        :param jobs: the job id of each row.
+        """
+        for m in self._unique():
+            m.close_rows(rows, jobs)
+
+    def pending_jobs(self) -> list[JobMoments]:
+        """Take the finished jobs' pending sums out (one entry per statistics group), to merge them into another
+        normaliser with :meth:`add_pending_jobs` (a remote worker's, into the driver's).
+
+        :return: the per-job sums of each statistics group.
+        """
+        return [m.take_jobs() for m in self._unique()]
+
+    def add_pending_jobs(self, pending: list[JobMoments]) -> None:
+        """Add finished jobs' sums taken from a normaliser of the same space (:meth:`pending_jobs`); they merge at
+        :meth:`commit` in job order, whatever the order they were added in.
+
+        :param pending: one entry per statistics group.
+        :raises ValueError: when the groups or shapes do not match this normaliser's.
+        """
+        unique = self._unique()
+        if len(pending) != len(unique) or any(
+            p.sums.shape[1:] != m.shape or p.sumsqs.shape != p.sums.shape or p.n.shape != p.jobs.shape
+            for p, m in zip(pending, unique, strict=True)
+        ):
+            raise ValueError(
+                f"pending observation sums of {len(pending)} groups with shapes "
+                f"{[p.sums.shape[1:] for p in pending]} do not fit this normaliser's {[m.shape for m in unique]}"
+            )
+        for p, m in zip(pending, unique, strict=True):
+            m.add_jobs(p)
+
+    def frozen(self) -> ObsNormalizer:
+        """A copy with the same statistics and nothing pending (what a remote worker normalises with).
+
+        :return: the copy.
+        """
+        copy = deepcopy(self)
+        copy.discard()
+        return copy
+
     def commit(self) -> None:
         """Merge the pending observations into the statistics (``Chan et al.``'s parallel mean/variance merge).
 
         :raises ValueError: when the pending observations are not finite (they are dropped first, for every key,
             and the statistics stay as they were).
         """
-        unique = list({id(m): m for m in self.moments.values()}.values())
+        unique = self._unique()
         if not all(m.pending_finite() for m in unique):
             self.discard()
             raise ValueError(_NON_FINITE)

@@ -28,11 +28,16 @@ __all__ = ["ActorParameters", "ActorSpec", "BatchedActor", "NonFiniteActionError
 
 Obs = np.ndarray | dict[str, np.ndarray]
 
-_NUMPY_ACTIVATIONS: dict[type[nn.Module], Callable[[np.ndarray], np.ndarray]] = {
-    nn.Identity: lambda x: x,
-    nn.Tanh: np.tanh,
-    nn.ReLU: lambda x: np.maximum(x, 0.0),
-    nn.Sigmoid: lambda x: 1.0 / (1.0 + np.exp(-x)),
+_NUMPY_ACTIVATIONS: dict[type[nn.Module], Callable[[Any], Callable[[np.ndarray], np.ndarray]]] = {
+    # the module -> its elementwise function in numpy (torch's definitions)
+    nn.Identity: lambda m: lambda x: x,
+    nn.Tanh: lambda m: np.tanh,
+    nn.ReLU: lambda m: lambda x: np.maximum(x, 0.0),
+    nn.Sigmoid: lambda m: lambda x: 1.0 / (1.0 + np.exp(-x)),
+    nn.ELU: lambda m: lambda x: np.where(x > 0, x, np.float32(m.alpha) * np.expm1(np.minimum(x, 0.0))),
+    nn.LeakyReLU: lambda m: lambda x: np.where(x >= 0, x, np.float32(m.negative_slope) * x),
+    nn.SiLU: lambda m: lambda x: x / (1.0 + np.exp(-x)),
+    nn.ReLU6: lambda m: lambda x: np.clip(x, 0.0, 6.0),
 }
 
 
@@ -292,7 +297,7 @@ class BatchedActor:
                     return None
                 layers.append(("linear", (self._views[by_id[id(module.weight)]], self._views[by_id[id(module.bias)]])))
             elif type(module) in _NUMPY_ACTIVATIONS:
-                layers.append(("act", _NUMPY_ACTIVATIONS[type(module)]))
+                layers.append(("act", _NUMPY_ACTIVATIONS[type(module)](module)))
             else:
                 return None
         searched_in_chain = sum(2 for kind, _ in layers if kind == "linear")

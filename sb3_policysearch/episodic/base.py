@@ -57,7 +57,16 @@ from sb3_policysearch.episodic.contexts import (
     check_context,
     predict_contextual,
 )
-from sb3_policysearch.episodic.evaluation import ContextDraw, PopulationEvaluator, SearchDivergedError, SwarmEvaluator
+from sb3_policysearch.episodic.evaluation import (
+    ContextDraw,
+    EngineHooks,
+    EvaluatorSetup,
+    Generation,
+    LocalPopulationEvaluator,
+    PopulationEvaluation,
+    SearchDivergedError,
+    job_seeds,
+)
 from sb3_policysearch.episodic.hyperparameters import (
     apply_schedules,
     check_schedules,
@@ -226,6 +235,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
         on; ``"restart"`` re-initialises the search distribution (CMA-ES: its IPOP restart, twice the
         population; the others: the initial mean and ``sigma``; counted in ``train/search_restarts``);
         ``"stop"`` ends ``learn`` after that generation.
+    :param population_evaluator: what plays each generation's episodes (a
+        :class:`~sb3_policysearch.episodic.evaluation.PopulationEvaluation`): None (default) plays them on the
+        training env's slots; ``sb3_policysearch.distributed.RayPopulationEvaluator(...)`` on Ray workers, with the
+        same results for the same seeds. It is not saved: pass it again to ``load(..., population_evaluator=...)``.
     :param _search_hyperparameters: the subclass's named hyperparameters of its optimizer (merged with
         ``search_kwargs``).
     """
@@ -275,6 +288,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         _init_setup_model: bool = True,
         max_episode_steps: int | None = None,
         on_stop: str = "warn",
+        population_evaluator: PopulationEvaluation | None = None,
         _search_hyperparameters: dict[str, Any] | None = None,
     ):
         if isinstance(init_policy, BaseAlgorithm):
@@ -292,6 +306,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 ctor.pop(key, None)
             policy_kwargs = {**ctor, **(policy_kwargs or {})}
             self._init_policy_state = {k: v.detach().clone() for k, v in init_policy.state_dict().items()}
+        #: the registered env id the model was built from (None: a VecEnv was passed); remote evaluators build
+        #: their env copies from it
+        self._env_id: str | None = env if isinstance(env, str) else None
         if isinstance(env, str):
             ensure_registered(env)
             env = make_vec_env(env, n_envs=n_envs, seed=seed)
@@ -357,6 +374,8 @@ class EpisodicAlgorithm(BaseAlgorithm):
         optimizer_kwargs(type(self).__name__, self._optimizer_class(), self.search_kwargs, self._explicit_search_keys)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.on_stop = on_stop
+        self.population_evaluator = population_evaluator
+        self._local_evaluator: LocalPopulationEvaluator | None = None
         self.n_search_restarts = 0
         self._stop_warned: set[str] = set()
         self._stop_requested = False
@@ -571,6 +590,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         :param force_reset: reset it at the next ``learn``.
         """
         super().set_env(env, force_reset=force_reset)
+        self._env_id = None
         assert self.env is not None
         self._check_vec_env(self.env)
         self._check_swarm_context()
@@ -587,6 +607,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
             "_stop_warned",
             "_stop_requested",
             "_written_actor",
+            "population_evaluator",
+            "_local_evaluator",
+            "_env_id",  # (a loaded model plays on the env it is given)
         ]
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -768,7 +791,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
         callback.on_rollout_start()
         try:
             result = self._evaluate_population(thetas, callback, draw_for_context=contextual)
-            if result is None:
+            if result is None:  # a callback stopped training mid-generation: its observations are dropped
+                if self.obs_normalizer is not None:
+                    self.obs_normalizer.discard()
                 return False
             returns, contexts, step_rewards = result
             callback.on_rollout_end()
@@ -910,23 +935,41 @@ class EpisodicAlgorithm(BaseAlgorithm):
             callback.update_locals({"self": self, **step_locals})
             return callback.on_step()
 
-        evaluator_class = PopulationEvaluator if self._swarm() is None else SwarmEvaluator
-        evaluator = evaluator_class(
-            env,
-            batched,
-            n_episodes=self.n_episodes,
-            common_random_numbers=self.common_random_numbers,
+        draw = self._context_draw() if draw_for_context else None
+        seeds = job_seeds(
+            rng,
+            thetas.shape[0],
+            self.n_episodes,
+            self.common_random_numbers,
+            None if draw is None else draw.group_size,
+        )
+        evaluator = self.population_evaluator
+        if evaluator is None:
+            if self._local_evaluator is None:
+                self._local_evaluator = LocalPopulationEvaluator()
+            evaluator = self._local_evaluator
+        evaluator.setup(
+            EvaluatorSetup(
+                env=env,
+                batched=batched,
+                policy=self.policy,
+                actor=self.actor,
+                env_id=self._env_id,
+                record_step_rewards=self.record_step_rewards,
+                max_episode_steps=self.max_episode_steps,
+                swarm=self._swarm() is not None,
+            )
+        )
+        hooks = EngineHooks(
+            count_steps=count_steps,
+            on_step=on_step,
             normalizer=self.obs_normalizer,
             episodes=self.ep_info_buffer,
             successes=self.ep_success_buffer,
             start_time=self.start_time,
             describe_search=lambda: describe_search(self.search),
-            count_steps=count_steps,
-            on_step=on_step,
-            record_step_rewards=self.record_step_rewards,
-            max_episode_steps=self.max_episode_steps,
         )
-        result = evaluator.evaluate(thetas, self._last_obs, rng, self._context_draw() if draw_for_context else None)
+        result = evaluator.evaluate(Generation(thetas, seeds, self.n_episodes, draw, self._last_obs), hooks)
         if result is None:
             return None
         self._last_obs = result.last_obs

@@ -29,7 +29,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NoReturn
+from typing import Any, NoReturn, Protocol
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
@@ -54,7 +54,13 @@ from sb3_policysearch.episodic.actor import BatchedActor, NonFiniteActionError
 __all__ = [
     "UNCHANGED",
     "ContextDraw",
+    "EngineHooks",
     "Evaluation",
+    "EvaluatorSetup",
+    "Generation",
+    "JobResults",
+    "LocalPopulationEvaluator",
+    "PopulationEvaluation",
     "PopulationEvaluator",
     "SearchDivergedError",
     "SwarmEvaluator",
@@ -101,6 +107,26 @@ class Evaluation:
     returns: np.ndarray
     contexts: np.ndarray | None
     step_rewards: np.ndarray | None
+    last_obs: Any
+
+
+@dataclass
+class JobResults:
+    """What playing a queue of jobs gives back, per job (in the order of the queue).
+
+    :param returns: each job's episode return (float64, summed step by step from 0) ``(m,)``.
+    :param lengths: each job's episode length ``(m,)``.
+    :param rewards: each job's per-step rewards (of its own length), when recorded, else None.
+    :param final_infos: each job's last ``info`` (without ``terminal_observation``), when kept, else None.
+    :param contexts: each candidate's context ``(n, k)`` (contextual search), else None.
+    :param last_obs: the VecEnv's observations after the last step.
+    """
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    rewards: list[np.ndarray] | None
+    final_infos: list[dict[str, Any]] | None
+    contexts: np.ndarray | None
     last_obs: Any
 
 
@@ -153,7 +179,6 @@ class PopulationEvaluator:
     :param env: the VecEnv.
     :param batched: the batched actor, one slot per env slot.
     :param n_episodes: episodes per candidate; its return is the mean over them.
-    :param common_random_numbers: all candidates' ``e``-th episodes share a reset seed.
     :param normalizer: the observation normaliser (frozen within the generation; it accumulates the
         observations of the playing slots), or None.
     :param episodes: where each finished episode's ``{"r", "l", "t"}`` goes (SB3's ``ep_info_buffer``).
@@ -168,6 +193,8 @@ class PopulationEvaluator:
     :param max_episode_steps: the most steps an episode may take (None: the env's time limit, else 100_000).
     :param subset_stepping: step only the playing slots where the VecEnv can (False: every slot steps, the
         plain path).
+    :param keep_final_infos: keep each job's last ``info`` (``JobResults.final_infos``, without its
+        ``terminal_observation``).
     """
 
     def __init__(
@@ -176,7 +203,6 @@ class PopulationEvaluator:
         batched: BatchedActor,
         *,
         n_episodes: int,
-        common_random_numbers: bool,
         normalizer: ObsNormalizer | None,
         episodes: Any,
         successes: Any,
@@ -187,11 +213,11 @@ class PopulationEvaluator:
         record_step_rewards: bool = False,
         max_episode_steps: int | None = None,
         subset_stepping: bool = True,
+        keep_final_infos: bool = False,
     ):
         self.env = env
         self.batched = batched
         self.n_episodes = int(n_episodes)
-        self.common_random_numbers = bool(common_random_numbers)
         self.normalizer = normalizer
         self.episodes = episodes
         self.successes = successes
@@ -201,6 +227,7 @@ class PopulationEvaluator:
         self.on_step = on_step
         self.record_step_rewards = bool(record_step_rewards)
         self.max_episode_steps = max_episode_steps
+        self.keep_final_infos = bool(keep_final_infos)
         self._transforms = observation_transforms(env)
         self._subset_step: SubsetStep | None = subset_stepper(env) if subset_stepping else None
         self._padded_step: PaddedStep | None = padded_subset_stepper(env) if subset_stepping else None
@@ -215,29 +242,58 @@ class PopulationEvaluator:
         return reset_slot(self.env, slot, seed, self._transforms)
 
     def evaluate(
-        self, thetas: np.ndarray, obs: Any, rng: np.random.Generator, draw: ContextDraw | None = None
+        self, thetas: np.ndarray, obs: Any, seeds: np.ndarray, draw: ContextDraw | None = None
     ) -> Evaluation | None:
-        """Play the candidates' episodes.
+        """Play the candidates' episodes: job ``j`` is candidate ``j % n``'s episode ``j // n``, reset with
+        ``seeds[j]`` (:func:`job_seeds`).
 
-        With ``draw`` (a contextual search), each group of ``draw.group_size`` candidates has its own reset seed,
-        and ``thetas[i]`` is drawn (in place) for the context of candidate ``i``'s first episode.
+        With ``draw`` (a contextual search), ``thetas[i]`` is drawn (in place) for the context of candidate
+        ``i``'s first episode.
 
         :param thetas: the candidates ``(n, dim)``.
         :param obs: the VecEnv's current observations (copied, not changed).
-        :param rng: the episode seed generator.
+        :param seeds: each job's reset seed ``(n * n_episodes,)``.
         :param draw: the contextual search's drawer, or None.
         :return: the evaluation, or None when ``on_step`` stopped it.
         """
+        n_cand = thetas.shape[0]
+        played = self.play(thetas, np.tile(np.arange(n_cand), self.n_episodes), seeds, obs, draw)
+        if played is None:
+            return None
+        returns, step_rewards = per_candidate(played.returns, played.rewards, n_cand, self.n_episodes)
+        return Evaluation(
+            returns=returns, contexts=played.contexts, step_rewards=step_rewards, last_obs=played.last_obs
+        )
+
+    def play(
+        self,
+        thetas: np.ndarray,
+        job_cand: np.ndarray,
+        seeds: np.ndarray,
+        obs: Any,
+        draw: ContextDraw | None = None,
+        job_ids: np.ndarray | None = None,
+    ) -> JobResults | None:
+        """Play a queue of jobs, in order, on the VecEnv's slots.
+
+        :param thetas: the candidates ``(n, dim)`` (with ``draw``: drawn in place at their first job).
+        :param job_cand: each job's candidate (a row of ``thetas``) ``(m,)``.
+        :param seeds: each job's reset seed ``(m,)``.
+        :param obs: the VecEnv's current observations (copied, not changed).
+        :param draw: the contextual search's drawer, or None.
+        :param job_ids: each job's id in its generation, under which the normaliser keeps the job's observation
+            sums (default ``0..m-1``).
+        :return: the jobs' results, or None when ``on_step`` stopped the play.
+        """
         env, batched = self.env, self.batched
         n_cand, n_slots = thetas.shape[0], env.num_envs
-        n_jobs = n_cand * self.n_episodes
+        n_jobs = len(job_cand)
+        ids = np.arange(n_jobs) if job_ids is None else np.asarray(job_ids)
         contexts = np.zeros((n_cand, draw.context_dim)) if draw is not None else None
         drawn = np.zeros(n_cand, dtype=bool)
-        seeds = job_seeds(
-            rng, n_cand, self.n_episodes, self.common_random_numbers, None if draw is None else draw.group_size
-        )
-        job_cand = np.tile(np.arange(n_cand), self.n_episodes)
         job_returns = np.zeros(n_jobs)
+        job_lengths = np.zeros(n_jobs, dtype=np.int64)
+        job_infos: list[dict[str, Any]] | None = [{}] * n_jobs if self.keep_final_infos else None
 
         if isinstance(obs, dict):
             obs = {k: v.copy() for k, v in obs.items()}
@@ -334,12 +390,19 @@ class PopulationEvaluator:
                 finished = np.flatnonzero(dones & active).tolist()
             elif not finished:
                 continue
+            if normalizer is not None:
+                normalizer.close_rows(finished, [int(ids[slot_job[slot]]) for slot in finished])
             for slot in finished:
-                job_returns[slot_job[slot]] = ep_return[slot]
+                job = slot_job[slot]
+                length = n_steps - int(ep_start[slot])
+                job_returns[job] = ep_return[slot]
+                job_lengths[job] = length
                 if record:
-                    job_rewards[slot_job[slot]] = ep_rewards[slot, : n_steps - int(ep_start[slot])].copy()
+                    job_rewards[job] = ep_rewards[slot, :length].copy()
+                if job_infos is not None:
+                    job_infos[job] = {k: v for k, v in infos[slot].items() if k != "terminal_observation"}
                 elapsed = (time.time_ns() - self.start_time) / 1e9
-                episodes.append({"r": float(ep_return[slot]), "l": n_steps - int(ep_start[slot]), "t": elapsed})
+                episodes.append({"r": float(ep_return[slot]), "l": length, "t": elapsed})
                 if successes is not None:
                     success = infos[slot].get("is_success")
                     if success is not None:
@@ -356,8 +419,14 @@ class PopulationEvaluator:
                     playing = np.flatnonzero(active)
             finished = None
             oldest_start = int(ep_start[active].min()) if n_active else n_steps
-        returns, step_rewards = per_candidate(job_returns, job_rewards if record else None, n_cand, self.n_episodes)
-        return Evaluation(returns=returns, contexts=contexts, step_rewards=step_rewards, last_obs=obs)
+        return JobResults(
+            returns=job_returns,
+            lengths=job_lengths,
+            rewards=job_rewards if record else None,
+            final_infos=job_infos,
+            contexts=contexts,
+            last_obs=obs,
+        )
 
     def _step_playing(
         self, obs: Any, actions: np.ndarray, playing: np.ndarray
@@ -426,13 +495,13 @@ class SwarmEvaluator(PopulationEvaluator):
     """
 
     def evaluate(
-        self, thetas: np.ndarray, obs: Any, rng: np.random.Generator, draw: ContextDraw | None = None
+        self, thetas: np.ndarray, obs: Any, seeds: np.ndarray, draw: ContextDraw | None = None
     ) -> Evaluation | None:
         """Play the candidates' episodes, one copy each.
 
         :param thetas: the candidates ``(n, dim)``.
         :param obs: the VecEnv's current observations (copied, not changed).
-        :param rng: the episode seed generator.
+        :param seeds: each job's reset seed ``(n * n_episodes,)`` (job ``j``: candidate ``j % n``).
         :param draw: must be None (contextual search plays single-agent slots).
         :return: the evaluation, or None when ``on_step`` stopped it.
         :raises ValueError: with a contextual ``draw``.
@@ -443,7 +512,6 @@ class SwarmEvaluator(PopulationEvaluator):
         n_copies, n_agents = len(swarm.envs), swarm.n_agents
         n_cand = thetas.shape[0]
         n_jobs = n_cand * self.n_episodes
-        seeds = job_seeds(rng, n_cand, self.n_episodes, self.common_random_numbers, None)
         job_cand = np.tile(np.arange(n_cand), self.n_episodes)
         job_returns = np.zeros(n_jobs)
         obs = np.array(obs, copy=True)
@@ -521,3 +589,138 @@ class SwarmEvaluator(PopulationEvaluator):
         rewards_of_jobs = [np.asarray(r) for r in job_rewards] if record else None
         returns, step_rewards = per_candidate(job_returns, rewards_of_jobs, n_cand, self.n_episodes)
         return Evaluation(returns=returns, contexts=None, step_rewards=step_rewards, last_obs=obs)
+
+
+@dataclass(frozen=True)
+class EvaluatorSetup:
+    """What a population evaluator plays on, handed over by the engine before each generation.
+
+    :param env: the training VecEnv (its ``num_envs`` slots set the local schedule).
+    :param batched: the batched actor, one slot per env slot.
+    :param policy: the policy whose actor the candidates parametrise.
+    :param actor: the policy's searched parameters (names, shapes, the vector's layout).
+    :param env_id: the registered env id the model was built from, or None (a VecEnv passed in).
+    :param record_step_rewards: keep each episode's reward sequence (PI2-CMA's per-step costs).
+    :param max_episode_steps: the most steps an episode may take (None: the env's time limit, else 100_000).
+    :param swarm: the env is a ParameterSharingVecEnv (one candidate per copy).
+    """
+
+    env: VecEnv
+    batched: BatchedActor
+    policy: Any
+    actor: Any
+    env_id: str | None
+    record_step_rewards: bool
+    max_episode_steps: int | None
+    swarm: bool
+
+
+@dataclass(frozen=True)
+class Generation:
+    """One generation's jobs: job ``j`` is candidate ``j % n``'s episode ``j // n``.
+
+    :param thetas: the candidates ``(n, dim)`` (contextual search: zeros, drawn in place through ``draw``).
+    :param seeds: each job's reset seed ``(n * n_episodes,)``, drawn by the engine (:func:`job_seeds`).
+    :param n_episodes: episodes per candidate.
+    :param draw: the contextual search's drawer, or None.
+    :param obs: the training env's current observations (the engine's ``_last_obs``).
+    """
+
+    thetas: np.ndarray
+    seeds: np.ndarray
+    n_episodes: int
+    draw: ContextDraw | None
+    obs: Any
+
+
+@dataclass(frozen=True)
+class EngineHooks:
+    """The engine's side of an evaluation: counters, callbacks and the buffers that finished episodes go to.
+
+    :param count_steps: called with the transitions each VecEnv step counted (``num_timesteps``).
+    :param on_step: called once per VecEnv step (the callbacks' ``on_step``); False stops the evaluation.
+    :param normalizer: the observation normaliser (frozen within the generation; it collects the observations
+        played), or None.
+    :param episodes: SB3's ``ep_info_buffer`` (``{"r", "l", "t"}`` per finished episode).
+    :param successes: SB3's ``ep_success_buffer``, or None.
+    :param start_time: ``time.time_ns()`` at the start of ``learn``.
+    :param describe_search: one line on the search's state, for error messages.
+    """
+
+    count_steps: Callable[[int], None]
+    on_step: Callable[[dict[str, Any]], bool]
+    normalizer: ObsNormalizer | None
+    episodes: Any
+    successes: Any
+    start_time: float
+    describe_search: Callable[[], str]
+
+
+class PopulationEvaluation(Protocol):
+    """What an episodic algorithm's ``population_evaluator=`` takes: something that plays a generation's jobs
+    and gives back each candidate's mean return (:class:`LocalPopulationEvaluator` plays them on the training
+    env; ``sb3_policysearch.distributed.RayPopulationEvaluator`` on Ray workers). For the same seeds, every
+    evaluator must give the same results.
+    """
+
+    def setup(self, setup: EvaluatorSetup) -> None:
+        """Take the env and policy to play on; called before every generation (cheap when nothing changed).
+
+        :param setup: the engine's env, actor and settings.
+        """
+
+    def evaluate(self, generation: Generation, hooks: EngineHooks) -> Evaluation | None:
+        """Play a generation.
+
+        :param generation: the candidates, their seeds and the contextual drawer.
+        :param hooks: the engine's counters, callbacks and buffers.
+        :return: the evaluation, or None when a callback stopped it.
+        """
+
+    def close(self) -> None:
+        """Release what the evaluator holds (workers, processes); the engine never calls it."""
+
+
+class LocalPopulationEvaluator:
+    """The default population evaluator: plays the jobs on the training VecEnv's own slots
+    (:class:`PopulationEvaluator`, or :class:`SwarmEvaluator` on a ParameterSharingVecEnv)."""
+
+    def __init__(self) -> None:
+        self._setup: EvaluatorSetup | None = None
+
+    def setup(self, setup: EvaluatorSetup) -> None:
+        """Take the env and the batched actor to play on.
+
+        :param setup: the engine's env, actor and settings.
+        """
+        self._setup = setup
+
+    def evaluate(self, generation: Generation, hooks: EngineHooks) -> Evaluation | None:
+        """Play the generation on the training env.
+
+        :param generation: the candidates, their seeds and the contextual drawer.
+        :param hooks: the engine's counters, callbacks and buffers.
+        :return: the evaluation, or None when a callback stopped it.
+        """
+        setup = self._setup
+        assert setup is not None, "setup() comes first"
+        evaluator_class = SwarmEvaluator if setup.swarm else PopulationEvaluator
+        evaluator = evaluator_class(
+            setup.env,
+            setup.batched,
+            n_episodes=generation.n_episodes,
+            normalizer=hooks.normalizer,
+            episodes=hooks.episodes,
+            successes=hooks.successes,
+            start_time=hooks.start_time,
+            describe_search=hooks.describe_search,
+            count_steps=hooks.count_steps,
+            on_step=hooks.on_step,
+            record_step_rewards=setup.record_step_rewards,
+            max_episode_steps=setup.max_episode_steps,
+        )
+        return evaluator.evaluate(generation.thetas, generation.obs, generation.seeds, generation.draw)
+
+    def close(self) -> None:
+        """Nothing to release."""
+        self._setup = None

@@ -28,6 +28,8 @@ class GoalErrorPolicy(BasePolicy):
     :param action_space: a Box action space.
     :param lr_schedule: unused (SB3's policy signature).
     :param zero_init: start with ``K = 0, b = 0``.
+    :param normalize_images: SB3's flag (goal vectors are no images; kept so that the policy rebuilds from its
+        constructor parameters, as ``BasePolicy.load`` and remote workers rebuild it).
     """
 
     #: Dict keys that the observation normaliser must scale together
@@ -42,6 +44,7 @@ class GoalErrorPolicy(BasePolicy):
         action_space: spaces.Space,
         lr_schedule: Schedule | None = None,
         zero_init: bool = True,
+        normalize_images: bool = True,
     ):
         if not isinstance(observation_space, spaces.Dict) or not {"achieved_goal", "desired_goal"} <= set(
             observation_space.spaces
@@ -55,7 +58,7 @@ class GoalErrorPolicy(BasePolicy):
             raise ValueError(f"achieved_goal {achieved.shape} and desired_goal {desired.shape} differ in shape")
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"GoalErrorPolicy needs a Box action space, got {action_space}")
-        super().__init__(observation_space, action_space, squash_output=False)
+        super().__init__(observation_space, action_space, normalize_images=normalize_images, squash_output=False)
         self.zero_init = zero_init
         goal_dim = int(np.prod(desired.shape or (1,)))
         self.action_net = nn.Linear(goal_dim, int(np.prod(action_space.shape or (1,))))
