@@ -429,7 +429,8 @@ def sanitize_config(config: Any, where: str = CONFIG_FILE) -> dict[str, Any]:
     - ``policy_kwargs``, ``replay_buffer_kwargs``, ``monitor_kwargs``: a mapping; a string (which rl_zoo3 would
       evaluate) is read as a ``dict(...)`` of literals and returned as a dict, or refused;
     - ``frame_stack``, ``n_envs``: integers in :data:`CONFIG_INT_RANGES`; ``n_timesteps``: a finite number > 0;
-      ``policy``: a name; ``env_kwargs``: a mapping.
+      ``policy``: a name; ``env_kwargs``: a mapping;
+    - ``population_evaluator``: ``"local"`` only (a Ray evaluator is the user's choice, never a file's).
 
     :param config: the data.
     :param where: the file, for the messages.
@@ -464,6 +465,12 @@ def sanitize_config(config: Any, where: str = CONFIG_FILE) -> dict[str, Any]:
         raise ValueError(f"{where}: policy={config['policy']!r} must be the name of a policy")
     if config.get("env_kwargs") is not None and not isinstance(config["env_kwargs"], dict):
         raise ValueError(f"{where}: env_kwargs={config['env_kwargs']!r} must be a mapping")
+    if config.get("population_evaluator", "local") != "local":
+        raise ValueError(
+            f"{where}: population_evaluator={config['population_evaluator']!r} is refused from a downloaded config: it "
+            "decides where code runs and whose results are unpickled (a Ray cluster address, a runtime_env that "
+            "installs packages). Choose the evaluator yourself: --population-evaluator on the command line"
+        )
     return config
 
 

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import functools
 import os
+import pathlib
 import re
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -232,3 +235,153 @@ def test_import_does_not_import_ray():
     code = "import sys, sb3_policysearch, sb3_policysearch.distributed; print('ray' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_ray_vec_env_matches_dummy():
+    """PPO on a RayVecEnv (2 actors, 2 envs each) learns the same parameters as on a DummyVecEnv of the same envs,
+    and the VecEnv calls answer as DummyVecEnv's do."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_policysearch.distributed import RayVecEnv
+
+    fns = [functools.partial(PointEnv, horizon=15 + i) for i in range(4)]
+
+    def train(venv):
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=2, seed=0, device="cpu")
+        model.learn(256)
+        return th.nn.utils.parameters_to_vector(model.policy.parameters()).detach().numpy()
+
+    dummy = DummyVecEnv(fns)
+    remote = RayVecEnv(fns, envs_per_actor=2, cpus_per_actor=0.5)
+    try:
+        assert np.array_equal(train(dummy), train(remote))
+        remote.seed(7), dummy.seed(7)
+        obs = remote.reset()
+        assert np.array_equal(obs, dummy.reset()) and obs.flags.writeable
+        obs[0] = 1.0  # (the engine writes reset observations into its copy)
+        actions = np.ones((4, 2), np.float32)
+        for _ in range(16):  # past the first episode's end: auto-reset and terminal_observation
+            o1, r1, d1, i1 = remote.step(actions)
+            o2, r2, d2, i2 = dummy.step(actions)
+            assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and r1.dtype == r2.dtype
+            assert np.array_equal(d1, d2) and [sorted(i) for i in i1] == [sorted(i) for i in i2]
+        assert any("terminal_observation" in info for info in i1)
+        assert remote.get_attr("horizon") == [15, 16, 17, 18]
+        remote.set_attr("horizon", 5, indices=[1, 2])
+        assert remote.get_attr("horizon", indices=[0, 1, 2, 3]) == [15, 5, 5, 18]
+        assert remote.env_method("reset", seed=3, indices=[2])[0][0].tolist() == PointEnv().reset(seed=3)[0].tolist()
+        assert remote.env_is_wrapped(Monitor) == [False] * 4
+        assert remote.get_attr("horizon", indices=[3, 0]) == dummy.get_attr("horizon", indices=[3, 0]) == [18, 15]
+        t_before = remote.get_attr("t")
+        with pytest.raises(ValueError, match="ascending"):
+            remote.step_subset(actions, [2, 0])
+        assert remote.get_attr("t") == t_before  # (refused before anything stepped)
+    finally:
+        remote.close()
+
+
+class BrokenEnv(PointEnv):
+    def __init__(self):
+        raise OSError("no simulator here")
+
+
+def test_ray_vec_env_that_cannot_build_its_envs_releases_its_actors():
+    from sb3_policysearch.distributed import RayVecEnv
+
+    with pytest.raises(RuntimeError, match=r"(?s)failed to build its envs.*no simulator here"):
+        RayVecEnv([PointEnv, BrokenEnv], envs_per_actor=1)
+    venv = RayVecEnv([PointEnv] * 2)  # (the failed one's CPUs came back)
+    venv.close()
+
+
+def test_episodic_on_ray_vec_env_steps_subsets():
+    """The local evaluator on a RayVecEnv: the DummyVecEnv run's parameters, and the envs execute exactly the steps
+    counted (only the playing slots step)."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_policysearch.distributed import RayVecEnv
+    from tests.envs import VariedLengthEnv
+
+    fns = [lambda: Monitor(VariedLengthEnv()) for _ in range(3)]
+
+    def train(venv):
+        model = CMAES("LinearPolicy", venv, seed=3, population_size=7, sigma=0.5)
+        model.learn(300)
+        return model.actor.get_vector(), model.num_timesteps, sum(venv.get_attr("n_steps"))
+
+    local = train(DummyVecEnv(fns))
+    remote_env = RayVecEnv(fns, envs_per_actor=2)
+    try:
+        remote = train(remote_env)
+    finally:
+        remote_env.close()
+    assert np.array_equal(local[0], remote[0]) and local[1] == remote[1]
+    assert remote[2] == remote[1]  # executed == counted
+
+
+def test_dead_env_actor_error_names_slots():
+    from sb3_policysearch.distributed import RayVecEnv
+
+    venv = RayVecEnv([PointEnv] * 4, envs_per_actor=2, cpus_per_actor=0.5)
+    try:
+        venv.reset()
+        ray.kill(venv.actors[1], no_restart=True)
+        for _ in range(200):  # (a kill takes effect asynchronously)
+            try:
+                ray.get(venv.actors[1].spaces.remote(), timeout=5)
+            except ray.exceptions.RayActorError:
+                break
+            time.sleep(0.05)
+        with pytest.raises(RuntimeError, match=r"died \(slots \[0, 1, 2, 3\]\).*make a new RayVecEnv"):
+            venv.step(np.zeros((4, 2), np.float32))
+        with pytest.raises(RuntimeError, match=r"died \(slots \[2, 3\]\)"):
+            venv.get_attr("horizon", indices=[2, 3])
+    finally:
+        venv.close()
+
+
+def test_zoo_population_evaluator_flag_and_yaml(tmp_path, monkeypatch):
+    """The zoo takes the evaluator from the YAML key and from --population-evaluator (which wins); config.yml keeps
+    the plain value, the saved model holds no evaluator, and an unknown argument names the allowed ones."""
+    import zipfile
+
+    from sb3_policysearch.distributed.evaluator import RayPopulationEvaluator as Evaluator
+    from sb3_policysearch.zoo import train_main
+
+    played: list[int] = []
+    original = Evaluator.evaluate
+
+    def counting(self, generation, hooks):
+        played.append(self.num_workers)
+        return original(self, generation, hooks)
+
+    monkeypatch.setattr(Evaluator, "evaluate", counting)
+    entry = "InvertedPendulum-v5:\n  policy: LinearPolicy\n  n_timesteps: 400\n  n_envs: 2\n  population_size: 4\n"
+
+    def train(config: str, *extra: str) -> pathlib.Path:
+        conf = tmp_path / "cem.yml"
+        conf.write_text(config)
+        logs = tmp_path / f"logs{len(list(tmp_path.iterdir()))}"
+        common = ["--algo", "cem", "--env", "InvertedPendulum-v5", "-conf", str(conf), "-f", str(logs)]
+        train_main([*common, "--seed", "0", "--eval-freq", "-1", "--verbose", "0", *extra])
+        return logs / "cem" / "InvertedPendulum-v5_1"
+
+    run = train(entry + "  population_evaluator:\n    ray:\n      num_workers: 2\n      cpus_per_worker: 0.5\n")
+    assert played and set(played) == {2}
+    saved = (run / "InvertedPendulum-v5" / "config.yml").read_text()
+    assert "population_evaluator" in saved and "num_workers" in saved
+    with zipfile.ZipFile(run / "InvertedPendulum-v5.zip") as archive:
+        assert "population_evaluator" not in archive.read("data").decode()
+    played.clear()
+    train(entry + "  population_evaluator: local\n", "--population-evaluator", "ray:1")
+    assert played and set(played) == {1}
+    played.clear()
+    train(entry, "--population-evaluator=local")
+    assert not played
+    with pytest.raises(
+        ValueError, match="unknown RayPopulationEvaluator arguments \\['workers'\\]; allowed: num_workers"
+    ):
+        train(entry + "  population_evaluator:\n    ray:\n      workers: 2\n")

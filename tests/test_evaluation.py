@@ -12,30 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecTranspo
 
 from sb3_policysearch import CEM, CMAES, SNES
 from sb3_policysearch.common.vec_env import SubsetSubprocVecEnv, padded_subset_stepper, reset_slot, subset_stepper
-
-
-class VariedLengthEnv(gym.Env):
-    """Episodes of 1 to 12 steps (drawn at reset); reward 1 + [action > 0] (exact in float32), success when
-    the last action was positive. Counts its ``step`` calls."""
-
-    observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-
-    def __init__(self) -> None:
-        self.n_steps = 0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        self.length, self.t = int(self.np_random.integers(1, 13)), 0
-        return self.np_random.uniform(-1, 1, 2).astype(np.float32), {}
-
-    def step(self, action):
-        self.n_steps += 1
-        self.t += 1
-        positive = bool(np.asarray(action)[0] > 0)
-        obs = self.np_random.uniform(-1, 1, 2).astype(np.float32)
-        done = self.t >= self.length
-        return obs, 1.0 + positive, done, False, {"is_success": positive} if done else {}
+from tests.envs import VariedLengthEnv
 
 
 class PlainDummyVecEnv(DummyVecEnv):

@@ -208,3 +208,46 @@ def test_policy_blueprint_rebuilds_the_same_actor(name):
         a = here.act(obs)
         assert np.array_equal(a, there.act(obs))
         obs, *_ = model.env.step(a)
+
+
+def test_workers_are_rebuilt_when_the_fixed_state_changes():
+    """The state outside the searched vector (a primitive's goal with learn_goal=False) is part of the workers'
+    key: changing it rebuilds them; a new search vector does not."""
+    import torch as th
+
+    from sb3_policysearch.distributed.evaluator import _fixed_state_digest
+
+    model = CEM("DMPPolicy", "ViaPointReaching-v0", n_envs=2, policy_kwargs={"learn_goal": False}, seed=0)
+    before = _fixed_state_digest(model.policy, model.actor)
+    model.set_actor_vector(model.actor.get_vector() + 0.5)
+    assert _fixed_state_digest(model.policy, model.actor) == before
+    fixed = [name for name in model.policy.state_dict() if name not in set(model.actor.names)]
+    assert fixed, "a DMP without a learned goal keeps its goal outside the search vector"
+    with th.no_grad():
+        model.policy.state_dict()[fixed[0]].add_(1.0)
+    assert _fixed_state_digest(model.policy, model.actor) != before
+
+
+def test_idle_slots_never_raise_for_stale_candidates():
+    """A slot left idle (fewer jobs than slots, as in a worker's last chunk) holds no earlier candidate: one that
+    overflowed the policy made NaN actions there, and a false SearchDivergedError."""
+    from sb3_policysearch.episodic.evaluation import PopulationEvaluator
+
+    model = CEM("MlpPolicy", "Pendulum-v1", n_envs=2, policy_kwargs={"net_arch": [8]}, seed=0, normalize_obs=False)
+    batched = BatchedActor(model.actor, 2)
+    batched.set_slot(1, np.full(model.actor.dim, np.nan))  # (garbage an earlier generation could leave)
+    evaluator = PopulationEvaluator(
+        model.env,
+        batched,
+        n_episodes=1,
+        normalizer=None,
+        episodes=[],
+        successes=None,
+        start_time=0,
+        describe_search=lambda: "",
+        count_steps=lambda n: None,
+        on_step=lambda step: True,
+    )
+    theta = model.actor.get_vector()[None]
+    result = evaluator.evaluate(theta.copy(), model.env.reset(), np.array([5]))
+    assert result is not None and np.isfinite(result.returns).all()

@@ -48,3 +48,20 @@ def test_shared_keys_keep_differences_meaningful():
     )
     with pytest.raises(ValueError, match="one shape"):
         ObsNormalizer(space, shared=(("achieved_goal", "observation"),))
+
+
+def test_a_failed_commit_changes_no_group():
+    """One group's totals overflow: the commit raises and no group's statistics move (none is merged before all
+    are checked)."""
+    space = spaces.Dict(
+        {"a": spaces.Box(-np.inf, np.inf, (2,), np.float64), "b": spaces.Box(-np.inf, np.inf, (2,), np.float64)}
+    )
+    norm = ObsNormalizer(space)
+    norm.accumulate({"a": np.array([[1.0, 2.0], [2.0, 3.0]]), "b": np.full((2, 2), 1e154)})
+    with pytest.raises(ValueError, match="NaN or inf"):
+        norm.commit()
+    assert norm.moments["a"].count == norm.moments["b"].count == 0.0
+    assert np.array_equal(norm.moments["a"].mean, np.zeros(2))
+    norm.accumulate({"a": np.array([[1.0, 2.0]]), "b": np.array([[3.0, 4.0]])})  # (the failed batch was dropped)
+    norm.commit()
+    assert norm.moments["a"].count == 1.0 and np.array_equal(norm.moments["b"].mean, [3.0, 4.0])

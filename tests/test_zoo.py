@@ -302,6 +302,9 @@ def test_downloaded_configs_are_checked(tmp_path):
         sanitize_config({"env_wrapper": ["os.system"]})
     with pytest.raises(ValueError, match="not one of the wrappers"):  # writes files where the config says
         sanitize_config({"env_wrapper": [{"stable_baselines3.common.monitor.Monitor": {"filename": str(marker)}}]})
+    with pytest.raises(ValueError, match=r"population_evaluator.*refused from a downloaded config"):  # where code runs
+        sanitize_config({"population_evaluator": {"ray": {"address": "attacker.example:6379"}}})
+    assert sanitize_config({"population_evaluator": "local"})["population_evaluator"] == "local"
     wrapper = "gymnasium.wrappers.TimeLimit"
     ok = sanitize_config(
         {"normalize": "dict(norm_obs=True, norm_reward=False)", "env_wrapper": {wrapper: {"max_episode_steps": 5}}}

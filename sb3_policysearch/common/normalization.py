@@ -107,35 +107,43 @@ class _Moments:
         self._sum = self._sumsq = self._n = None
         self._closed = []
 
-    def pending_finite(self) -> bool:
-        arrays = [p for p in (self._sum, self._sumsq) if p is not None]
-        arrays += [a for c in self._closed for a in (c.sums, c.sumsqs)]
-        return all(bool(np.isfinite(a).all()) for a in arrays)
+    def merged(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """The statistics with the pending sums merged (Chan et al.), without changing anything yet.
 
-    def commit(self) -> None:
-        jobs = self.take_jobs()
-        order = np.argsort(jobs.jobs, kind="stable")
-        sums, sumsqs, counts = [jobs.sums[order]], [jobs.sumsqs[order]], [jobs.n[order]]
+        :return: mean, variance and count, or None when nothing is pending.
+        :raises ValueError: when the pending sums or their totals are not finite.
+        """
+        jobs = list(self._closed)
+        ids = np.concatenate([c.jobs for c in jobs]) if jobs else np.zeros(0, dtype=np.int64)
+        order = np.argsort(ids, kind="stable")
+        sums = [np.concatenate([c.sums for c in jobs])[order]] if jobs else []
+        sumsqs = [np.concatenate([c.sumsqs for c in jobs])[order]] if jobs else []
+        counts = [np.concatenate([c.n for c in jobs])[order]] if jobs else []
         if self._sum is not None and self._sumsq is not None and self._n is not None:
             open_rows = self._n > 0
             sums.append(self._sum[open_rows])
             sumsqs.append(self._sumsq[open_rows])
             counts.append(self._n[open_rows])
-        self.discard()
-        n = float(np.concatenate(counts).sum())
+        n = float(np.concatenate(counts).sum()) if counts else 0.0
         if n == 0:
-            return
+            return None
         total, total_sq = np.concatenate(sums).sum(axis=0), np.concatenate(sumsqs).sum(axis=0)
         if not (np.isfinite(total).all() and np.isfinite(total_sq).all()):
             raise ValueError(_NON_FINITE)
         b_mean = total / n
         b_var = np.maximum(total_sq / n - b_mean**2, 0.0)
-        total = self.count + n
+        count = self.count + n
         delta = b_mean - self.mean
-        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
-        self.mean = self.mean + delta * n / total
-        self.var = m2 / total
-        self.count = total
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / count
+        return self.mean + delta * n / count, m2 / count, count
+
+    def commit(self) -> None:
+        try:
+            merged = self.merged()
+        finally:
+            self.discard()
+        if merged is not None:
+            self.mean, self.var, self.count = merged
 
 
 class ObsNormalizer:
@@ -276,11 +284,13 @@ class ObsNormalizer:
             and the statistics stay as they were).
         """
         unique = self._unique()
-        if not all(m.pending_finite() for m in unique):
+        try:  # every group's merge is checked before any is applied
+            merged = [m.merged() for m in unique]
+        finally:
             self.discard()
-            raise ValueError(_NON_FINITE)
-        for m in unique:
-            m.commit()
+        for m, stats in zip(unique, merged, strict=True):
+            if stats is not None:
+                m.mean, m.var, m.count = stats
         self._refresh()
 
     def discard(self) -> None:

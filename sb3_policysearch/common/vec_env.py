@@ -219,9 +219,10 @@ def padded_subset_stepper(venv: VecEnv) -> PaddedStep | None:
 def subset_stepper(venv: VecEnv) -> SubsetStep | None:
     """A function that steps only some slots of ``venv``, or None when it cannot (then every slot steps).
 
-    Supported: SB3's ``DummyVecEnv`` (that class exactly: a subclass may step differently) and
-    :class:`SubsetSubprocVecEnv`, each under any number of ``VecTransposeImage`` (whose transposition the
-    returned observations and terminal observations get).
+    Supported: SB3's ``DummyVecEnv`` (that class exactly: a subclass may step differently) and any VecEnv with a
+    ``step_subset(actions, indices)`` method of :meth:`SubsetSubprocVecEnv.step_subset`'s contract (that class,
+    ``sb3_policysearch.distributed.RayVecEnv``), each under any number of ``VecTransposeImage`` (whose
+    transposition the returned observations and terminal observations get).
 
     :param venv: the VecEnv (possibly wrapped).
     :return: the subset step, or None.
@@ -237,7 +238,7 @@ def subset_stepper(venv: VecEnv) -> SubsetStep | None:
     inner: SubsetStep
     if type(wrapped) is DummyVecEnv:
         inner = _dummy_subset_step(wrapped)
-    elif isinstance(wrapped, SubsetSubprocVecEnv):
+    elif callable(getattr(wrapped, "step_subset", None)):  # SubsetSubprocVecEnv, distributed.RayVecEnv
         inner = wrapped.step_subset
     else:
         return None

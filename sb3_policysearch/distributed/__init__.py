@@ -7,5 +7,6 @@
 """
 
 from sb3_policysearch.distributed.evaluator import RayPopulationEvaluator, WorkerLostError
+from sb3_policysearch.distributed.vec_env import RayVecEnv
 
-__all__ = ["RayPopulationEvaluator", "WorkerLostError"]
+__all__ = ["RayPopulationEvaluator", "RayVecEnv", "WorkerLostError"]

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from typing import Any
 
-__all__ = ["release_session", "require_ray", "use_session"]
+__all__ = ["free_cpus", "release_session", "require_ray", "use_session"]
 
 _INSTALL = "pip install 'sb3-policysearch[ray]'"
 _started_here = 0  # sessions this process opened on a Ray instance it started itself
@@ -68,3 +69,20 @@ def release_session() -> None:
         ray = require_ray()
         if ray.is_initialized():
             ray.shutdown()
+
+
+def free_cpus(need: float, wait_s: float = 10.0) -> tuple[float, float]:
+    """The free and total CPUs of the Ray instance, waiting up to ``wait_s`` for ``need`` of them to be free (actors
+    that were just killed give their CPUs back with a delay).
+
+    :param need: CPUs wanted.
+    :param wait_s: the most seconds to wait.
+    :return: the free CPUs (at least ``need`` unless the wait ran out) and the instance's total.
+    """
+    ray = require_ray()
+    deadline = time.monotonic() + wait_s
+    available = float(ray.available_resources().get("CPU", 0.0))
+    while available < need and time.monotonic() < deadline:
+        time.sleep(0.2)
+        available = float(ray.available_resources().get("CPU", 0.0))
+    return available, float(ray.cluster_resources().get("CPU", 0.0))

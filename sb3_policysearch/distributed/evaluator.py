@@ -14,6 +14,7 @@ queue; only accepted chunks count, so the generation's result is the fault-free 
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import time
 import warnings
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_policysearch.distributed._ray import release_session, require_ray, use_session
+from sb3_policysearch.distributed._ray import free_cpus, release_session, require_ray, use_session
 from sb3_policysearch.distributed.worker import (
     EvaluatorWorker,
     GenerationShared,
@@ -36,6 +37,18 @@ from sb3_policysearch.episodic.evaluation import EngineHooks, Evaluation, Evalua
 from sb3_policysearch.episodic.replay import ChunkResult, finish_generation
 
 __all__ = ["RayPopulationEvaluator", "WorkerLostError"]
+
+
+def _fixed_state_digest(policy: Any, actor: Any) -> str:
+    """A digest of the policy's state outside the searched vector (buffers such as a primitive's goal, frozen
+    layers): when it changes (``policy.fit``, ``load_state_dict``), the workers' copies are rebuilt."""
+    searched = set(actor.names)
+    digest = hashlib.sha256()
+    for name, tensor in policy.state_dict().items():
+        if name not in searched:
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
 
 
 class WorkerLostError(RuntimeError):
@@ -157,7 +170,7 @@ class RayPopulationEvaluator:
                 "not an env id. Pass RayPopulationEvaluator(env_fn=make_env) with a module-level function that "
                 "makes one env, or build the model from a registered env id (CMAES('LinearPolicy', 'Swimmer-v5'))"
             )
-        key = (source, setup.max_episode_steps)
+        key = (source, setup.max_episode_steps, _fixed_state_digest(setup.policy, setup.actor))
         self._setup = setup
         if self._workers and key == self._key and self._policy() is setup.policy:
             return
@@ -171,15 +184,11 @@ class RayPopulationEvaluator:
         if not self._session:
             self._session = use_session(self.address, self.runtime_env, self.log_to_driver)
         need = self.num_workers * self.cpus_per_worker
-        deadline = time.monotonic() + min(self.startup_timeout_s, 10.0)
-        available = float(ray.available_resources().get("CPU", 0.0))
-        while available < need and time.monotonic() < deadline:  # (killed actors release their CPUs late)
-            time.sleep(0.2)
-            available = float(ray.available_resources().get("CPU", 0.0))
+        available, total = free_cpus(need, min(self.startup_timeout_s, 10.0))
         if available < need:
             raise ValueError(
                 f"{self.num_workers} workers x {self.cpus_per_worker} CPUs = {need} CPUs, but the Ray instance has "
-                f"{available} free (of {ray.cluster_resources().get('CPU', 0.0)}): the workers would wait forever. "
+                f"{available} free (of {total}): the workers would wait forever. "
                 "Pass fewer workers or a fraction of a CPU each (cpus_per_worker=0.5), or add nodes"
             )
         self._blueprint_ref = ray.put(self._blueprint)
@@ -278,22 +287,50 @@ class RayPopulationEvaluator:
         assert draw is not None
         n_cand = generation.thetas.shape[0]
         group_seeds = [int(s) for s in np.asarray(generation.seeds)[0 : n_cand : draw.group_size]]
-        parts = [group_seeds[w :: len(self._workers)] for w in range(len(self._workers))]
-        refs = [w.first_observations.remote(p) for w, p in zip(self._workers, parts, strict=True) if p]
-        try:
-            answers = ray.get(refs)
-        except ray.exceptions.RayTaskError as exc:
-            raise self._user_error(exc, "resetting for the contexts") from None
+        n_workers = len(self._workers)
+        parts = [group_seeds[w::n_workers] for w in range(n_workers)]
+        answers: list[Any] = [None] * n_workers
+        for attempt in range(self.max_chunk_retries + 1):
+            refs = {
+                w: self._workers[w].first_observations.remote(p)
+                for w, p in enumerate(parts)
+                if p and answers[w] is None
+            }
+            lost = []
+            for w, ref in refs.items():
+                try:
+                    answers[w] = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    raise self._user_error(exc, "resetting for the contexts") from None
+                except self._lost_errors() as exc:
+                    lost.append(w)
+                    if attempt == self.max_chunk_retries:
+                        raise WorkerLostError(
+                            f"Ray workers died resetting for the contexts of seeds {parts[w]}; nothing was committed. "
+                            f"The last error: {exc}"
+                        ) from exc
+            for w in lost:
+                self._replace(w)
+            if not lost:
+                break
         firsts: list[Any] = [None] * len(group_seeds)
         for w, answer in enumerate(answers):
-            for k, first in enumerate(answer):
-                firsts[w + k * len(self._workers)] = first
+            for k, first in enumerate(answer or []):
+                firsts[w + k * n_workers] = first
         contexts = np.zeros((n_cand, draw.context_dim))
         for cand in range(n_cand):
-            first = firsts[cand // draw.group_size]
-            single = {k: np.asarray(v)[None] for k, v in first.items()} if isinstance(first, dict) else first[None]
+            first = firsts[cand // draw.group_size]  # (copies: what Ray returns is read-only)
+            single = (
+                {k: np.array(v)[None] for k, v in first.items()} if isinstance(first, dict) else np.array(first)[None]
+            )
             contexts[cand], generation.thetas[cand] = draw.draw(single, cand)
         return contexts
+
+    @staticmethod
+    def _lost_errors() -> tuple[type[BaseException], ...]:
+        """What Ray raises when a worker (or the node holding a result) is gone."""
+        ex = require_ray().exceptions
+        return (ex.RayActorError, ex.WorkerCrashedError, ex.OutOfMemoryError, ex.ObjectLostError)
 
     def _on_submit(self, chunk: int, worker: int) -> None:
         """Called after each chunk goes out (a seam for fault-injection tests).
@@ -310,12 +347,10 @@ class RayPopulationEvaluator:
         :return: the accepted chunk results, per worker index.
         """
         ray = require_ray()
-        lost_errors = (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError, ray.exceptions.OutOfMemoryError)
         queue = deque(range(len(chunks)))
         tries = [0] * len(chunks)
         in_flight: dict[Any, tuple[int, int]] = {}
         accepted: dict[int, list[ChunkResult]] = {w: [] for w in range(len(self._workers))}
-        replaced = resubmitted = 0
 
         def submit(worker: int) -> None:
             while queue and sum(1 for _, w in in_flight.values() if w == worker) < 2:
@@ -328,6 +363,29 @@ class RayPopulationEvaluator:
 
         for worker in range(len(self._workers)):
             submit(worker)
+        try:
+            self._collect(in_flight, queue, tries, accepted, chunks, job_cand, seeds, submit)
+        finally:
+            for ref in in_flight:  # (after an error: nothing of this generation is waited for)
+                ray.cancel(ref)
+        return accepted
+
+    def _collect(
+        self,
+        in_flight: dict[Any, tuple[int, int]],
+        queue: deque[int],
+        tries: list[int],
+        accepted: dict[int, list[ChunkResult]],
+        chunks: list[np.ndarray],
+        job_cand: np.ndarray,
+        seeds: np.ndarray,
+        submit: Callable[[int], None],
+    ) -> None:
+        """Wait for the chunks in flight, accepting results, replacing dead workers (their chunks go back to the
+        front of the queue, for any worker with room) and refilling the workers."""
+        ray = require_ray()
+        lost_errors = self._lost_errors()
+        replaced = resubmitted = 0
         while in_flight:
             (ref,), _ = ray.wait(list(in_flight), num_returns=1)
             chunk, worker = in_flight.pop(ref)
@@ -348,19 +406,18 @@ class RayPopulationEvaluator:
                 resubmitted += len(held)
                 replaced += 1
                 self._replace(worker)
+                for other in range(len(self._workers)):
+                    submit(other)
+                continue
             except ray.exceptions.RayTaskError as exc:
-                for r in in_flight:
-                    ray.cancel(r)
                 raise self._user_error(exc, f"playing jobs {chunks[chunk].tolist()}") from None
-            else:
-                accepted[worker].append(result)
+            accepted[worker].append(result)
             submit(worker)
         self.stats.update(
             replaced_workers=replaced,
             resubmitted_chunks=resubmitted,
             replaced_workers_total=self.stats.get("replaced_workers_total", 0) + replaced,
         )
-        return accepted
 
     def _replace(self, worker: int) -> None:
         """Kill a worker for good and start a fresh one at its index."""

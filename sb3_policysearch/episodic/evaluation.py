@@ -338,6 +338,8 @@ class PopulationEvaluator:
         for slot in range(min(n_slots, n_jobs)):
             start(slot, next_job)
             next_job += 1
+        for slot in range(n_jobs, n_slots):  # idle from the start: no earlier candidate's overflow acts there
+            batched.set_slot(slot, np.zeros(batched.params.dim))
         n_finished = 0
         active = slot_job >= 0  # (both updated when a slot goes idle)
         n_active = int(active.sum())
@@ -417,6 +419,7 @@ class PopulationEvaluator:
                     active[slot] = False
                     n_active -= 1
                     playing = np.flatnonzero(active)
+                    batched.set_slot(slot, np.zeros(batched.params.dim))  # (its actions are not read)
             finished = None
             oldest_start = int(ep_start[active].min()) if n_active else n_steps
         return JobResults(

@@ -226,7 +226,7 @@ def _report_training(manager: Any, model: BaseAlgorithm) -> None:
     )
 
 
-def _experiment_manager(trust_remote_code: bool) -> type:
+def _experiment_manager(trust_remote_code: bool, population_evaluator: str | None = None) -> type:
     """rl_zoo3's ``ExperimentManager`` with the loads of ``-i`` (continue training) made pickle-free.
 
     - the model is loaded with :func:`sb3_policysearch.hub.load_checkpoint` (never SB3's ``load`` unless trusted);
@@ -234,7 +234,10 @@ def _experiment_manager(trust_remote_code: bool) -> type:
       ``replay_buffer.pkl`` are read only when trusted, else refused;
     - a fresh run never reads a ``vecnormalize.pkl`` (rl_zoo3 looks for one in the working directory);
     - the final save also writes ``vec_normalize.json``, and the run ends with the model file, the last
-      evaluation and the enjoy command; ``-f logs/`` gives ``logs/<algo>/...`` paths (no ``//``).
+      evaluation and the enjoy command; ``-f logs/`` gives ``logs/<algo>/...`` paths (no ``//``);
+    - an episodic algorithm's ``population_evaluator`` (the YAML key, or ``--population-evaluator`` on the command
+      line, which wins) becomes the evaluator object (:mod:`sb3_policysearch.zoo.distributed`); ``config.yml``
+      keeps the plain value.
     """
     from rl_zoo3.exp_manager import ExperimentManager
     from stable_baselines3.common.vec_env import VecEnv, VecNormalize
@@ -244,6 +247,24 @@ def _experiment_manager(trust_remote_code: bool) -> type:
     class CheckedExperimentManager(ExperimentManager):
         def __init__(self, args: Any, algo: str, env_id: str, log_folder: str, *rest: Any, **kwargs: Any) -> None:
             super().__init__(args, algo, env_id, os.path.normpath(log_folder), *rest, **kwargs)
+
+        def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> Any:
+            spec = hyperparams.pop("population_evaluator", None)
+            if population_evaluator is not None:
+                spec = population_evaluator
+            processed = super()._preprocess_hyperparams(hyperparams)
+            if spec is not None and spec != "local":
+                from sb3_policysearch.episodic.base import EpisodicAlgorithm
+                from sb3_policysearch.zoo.distributed import build_population_evaluator
+
+                if not issubclass(zoo_algorithm(self.algo), EpisodicAlgorithm):
+                    raise ValueError(
+                        f"population_evaluator is for the episodic algorithms (cem, cmaes, more, ...), not {self.algo}"
+                    )
+                processed[0]["population_evaluator"] = build_population_evaluator(
+                    spec, self.env_name.gym_id, self.env_kwargs, processed[1]
+                )
+            return processed
 
         def _saved_statistics(self) -> tuple[pathlib.Path, pathlib.Path]:
             folder = pathlib.Path(self.trained_agent).parent / self.env_name
@@ -304,7 +325,10 @@ def _help_with_trust_flag(main: Any, argv: list[str]) -> None:
     with contextlib.redirect_stdout(buffer), contextlib.suppress(SystemExit):
         run_zoo_command(main, argv)
     print(buffer.getvalue().rstrip())
+    from sb3_policysearch.zoo.distributed import EVALUATOR_FLAG, EVALUATOR_HELP
+
     print(f"\nsb3_policysearch options:\n  {TRUST_FLAG}\n{textwrap.indent(textwrap.fill(TRUST_HELP, 96), ' ' * 22)}")
+    print(f"  {EVALUATOR_FLAG} {{local,ray,ray:N}}\n{textwrap.indent(textwrap.fill(EVALUATOR_HELP, 96), ' ' * 22)}")
 
 
 def train_main(argv: list[str]) -> None:
@@ -313,7 +337,10 @@ def train_main(argv: list[str]) -> None:
 
     :param argv: command-line arguments (``--trust-remote-code`` among them or not).
     """
+    from sb3_policysearch.zoo.distributed import pop_evaluator_flag
+
     args, trust = pop_flag(list(argv), TRUST_FLAG)
+    args, evaluator = pop_evaluator_flag(args)
     register_with_zoo()
     import rl_zoo3.train as zoo_train
 
@@ -323,7 +350,8 @@ def train_main(argv: list[str]) -> None:
     args = with_default_config(args)
     register_env_of(args)
     original = zoo_train.ExperimentManager
-    setattr(zoo_train, "ExperimentManager", _experiment_manager(trust))  # noqa: B010  (what rl_zoo3's train builds)
+    manager = _experiment_manager(trust, evaluator)
+    setattr(zoo_train, "ExperimentManager", manager)  # noqa: B010  (what rl_zoo3's train builds)
     try:
         run_zoo_command(zoo_train.train, args)
     finally:
