@@ -93,12 +93,18 @@ class _Moments:
         self._sumsq[index] = 0.0
         self._n[index] = 0.0
 
-    def take_jobs(self) -> JobMoments:
-        closed, self._closed = self._closed, []
-        if not closed:
+    def _closed_jobs(self) -> JobMoments:
+        """The finished jobs' rows, as one table (in the order they were closed or added)."""
+        if not self._closed:
             empty = np.zeros((0, *self.shape))
             return JobMoments(np.zeros(0, dtype=np.int64), np.zeros(0), empty, empty.copy())
+        closed = self._closed
         return JobMoments(*(np.concatenate([getattr(c, f) for c in closed]) for f in ("jobs", "n", "sums", "sumsqs")))
+
+    def take_jobs(self) -> JobMoments:
+        jobs = self._closed_jobs()
+        self._closed = []
+        return jobs
 
     def add_jobs(self, jobs: JobMoments) -> None:
         self._closed.append(jobs)
@@ -113,18 +119,15 @@ class _Moments:
         :return: mean, variance and count, or None when nothing is pending.
         :raises ValueError: when the pending sums or their totals are not finite.
         """
-        jobs = list(self._closed)
-        ids = np.concatenate([c.jobs for c in jobs]) if jobs else np.zeros(0, dtype=np.int64)
-        order = np.argsort(ids, kind="stable")
-        sums = [np.concatenate([c.sums for c in jobs])[order]] if jobs else []
-        sumsqs = [np.concatenate([c.sumsqs for c in jobs])[order]] if jobs else []
-        counts = [np.concatenate([c.n for c in jobs])[order]] if jobs else []
+        jobs = self._closed_jobs()
+        order = np.argsort(jobs.jobs, kind="stable")
+        sums, sumsqs, counts = [jobs.sums[order]], [jobs.sumsqs[order]], [jobs.n[order]]
         if self._sum is not None and self._sumsq is not None and self._n is not None:
             open_rows = self._n > 0
             sums.append(self._sum[open_rows])
             sumsqs.append(self._sumsq[open_rows])
             counts.append(self._n[open_rows])
-        n = float(np.concatenate(counts).sum()) if counts else 0.0
+        n = float(np.concatenate(counts).sum())
         if n == 0:
             return None
         total, total_sq = np.concatenate(sums).sum(axis=0), np.concatenate(sumsqs).sum(axis=0)

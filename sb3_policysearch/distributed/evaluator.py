@@ -21,6 +21,7 @@ import warnings
 import weakref
 from collections import deque
 from collections.abc import Callable
+from copy import deepcopy
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,7 @@ from sb3_policysearch.distributed.worker import (
     WorkerInfo,
     build_versions,
 )
+from sb3_policysearch.episodic.contexts import batch_of_one
 from sb3_policysearch.episodic.evaluation import EngineHooks, Evaluation, EvaluatorSetup, Generation
 from sb3_policysearch.episodic.replay import ChunkResult, finish_generation
 
@@ -319,10 +321,7 @@ class RayPopulationEvaluator:
                 firsts[w + k * n_workers] = first
         contexts = np.zeros((n_cand, draw.context_dim))
         for cand in range(n_cand):
-            first = firsts[cand // draw.group_size]  # (copies: what Ray returns is read-only)
-            single = (
-                {k: np.array(v)[None] for k, v in first.items()} if isinstance(first, dict) else np.array(first)[None]
-            )
+            single = batch_of_one(deepcopy(firsts[cand // draw.group_size]))  # (a copy: Ray's arrays are read-only)
             contexts[cand], generation.thetas[cand] = draw.draw(single, cand)
         return contexts
 

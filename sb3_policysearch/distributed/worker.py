@@ -24,6 +24,7 @@ from sb3_policysearch.common.episode_buffer import check_observations
 from sb3_policysearch.common.normalization import ObsNormalizer
 from sb3_policysearch.envs import ensure_registered
 from sb3_policysearch.episodic.actor import ActorParameters, BatchedActor
+from sb3_policysearch.episodic.contexts import batch_of_one
 from sb3_policysearch.episodic.evaluation import UNCHANGED, PopulationEvaluator
 from sb3_policysearch.episodic.replay import ChunkResult
 from sb3_policysearch.version import __version__
@@ -176,13 +177,7 @@ class EvaluatorWorker:
         out = []
         for seed in seeds:
             first = self._evaluator.reset_slot(0, int(seed))
-            check_observations(
-                {k: np.asarray(v)[None] for k, v in first.items()}
-                if isinstance(first, dict)
-                else np.asarray(first)[None],
-                slots=[0],
-                note=UNCHANGED,
-            )
+            check_observations(batch_of_one(first), slots=[0], note=UNCHANGED)
             out.append(first)
         return out
 
