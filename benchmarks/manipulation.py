@@ -168,6 +168,11 @@ def run_cell(algo: str, task: str, seed: int, steps: int, chunk: int) -> dict[st
         if model.get_vec_normalize_env() is not None:
             env = hub.load_vec_normalize(stats_path, env.venv, training=True)
         model = hub.load_checkpoint(model_path, algo=cls, env=env, seed=seed + len(record["evals"]))
+        if record["evals"] and record["evals"][-1]["steps"] != model.num_timesteps:  # (SB3's PPO saves in place)
+            raise SystemExit(
+                f"{stem}: the checkpoint is at {model.num_timesteps} steps, its record at "
+                f"{record['evals'][-1]['steps']}: a save was interrupted. Restore both from git to continue."
+            )
         print(f"{stem}: continuing at {model.num_timesteps} steps", flush=True)
     while model.num_timesteps < steps:
         start = time.perf_counter()

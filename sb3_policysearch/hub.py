@@ -33,7 +33,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_policysearch.common.checkpoint import UnsafeCheckpointError, load_checkpoint
+from sb3_policysearch.common.checkpoint import UnsafeCheckpointError, atomic_write, load_checkpoint
 from sb3_policysearch.common.safe_state import decode, encode
 
 __all__ = [
@@ -482,14 +482,16 @@ def _vec_normalize_state(vec_normalize: VecNormalize) -> dict[str, Any]:
 
 
 def save_vec_normalize(vec_normalize: VecNormalize, path: str | pathlib.Path) -> pathlib.Path:
-    """Write the statistics of a ``VecNormalize`` as a pickle-free ``vec_normalize.json``.
+    """Write the statistics of a ``VecNormalize`` as a pickle-free ``vec_normalize.json``, atomically: an
+    interrupted or failed save leaves the previous file whole.
 
     :param vec_normalize: the env.
     :param path: the file.
     :return: the path.
     """
     path = pathlib.Path(path)
-    path.write_text(json.dumps(_vec_normalize_state(vec_normalize), allow_nan=False))
+    text = json.dumps(_vec_normalize_state(vec_normalize), allow_nan=False).encode()
+    atomic_write(path, lambda file: file.write(text))
     return path
 
 

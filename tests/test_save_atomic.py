@@ -181,3 +181,28 @@ def test_an_interrupt_right_after_the_temporary_file_is_created_leaves_nothing(t
     monkeypatch.undo()
     assert target.read_bytes() == b"previous"
     assert [p.name for p in tmp_path.iterdir()] == ["model.zip"]
+
+
+def test_an_interrupted_vec_normalize_save_keeps_the_previous_statistics(tmp_path, monkeypatch):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_policysearch import hub
+
+    venv = make_vec_env("Pendulum-v1", n_envs=1, seed=0)
+    stats = VecNormalize(venv)
+    path = hub.save_vec_normalize(stats, tmp_path / "vec_normalize.json")
+    before = path.read_bytes()
+    stats.obs_rms.mean = np.array([0.5, -0.5, 2.0])
+
+    def interrupted(fd):  # the moment the new bytes are flushed: a kill or a full disk
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "fsync", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        hub.save_vec_normalize(stats, path)
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["vec_normalize.json"]
+    hub.save_vec_normalize(stats, path)
+    loaded = hub.load_vec_normalize(path, venv)
+    np.testing.assert_array_equal(loaded.obs_rms.mean, [0.5, -0.5, 2.0])
