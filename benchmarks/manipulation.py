@@ -246,7 +246,7 @@ def render() -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         return
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), squeeze=False)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), squeeze=False)
     # one colour per algorithm (the same in both tasks), one line style per seed
     algos = sorted({r["algo"] for r in records if r["algo"] != "zero"})
     colours = {a: f"C{i}" for i, a in enumerate(algos)}
@@ -267,8 +267,12 @@ def render() -> None:
         axes[0][col].set_ylabel("eval return")
         axes[1][col].set_ylabel("eval success rate")
         axes[1][col].set_xlabel("env steps")
-        axes[0][col].legend(fontsize=7)
-    fig.tight_layout()
+    legend: dict[str, Any] = {}  # one legend beside the plots, where it covers no curve
+    for ax in axes[0]:
+        handles, labels = ax.get_legend_handles_labels()
+        legend.update(zip(labels, handles, strict=True))
+    fig.legend(list(legend.values()), list(legend), loc="center right", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 0.84, 1))
     fig.savefig(RESULTS / "manipulation.png", dpi=80)
     plt.close(fig)
 
