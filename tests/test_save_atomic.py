@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_policysearch import CEM, TRPO, load_checkpoint
+from sb3_policysearch import CEM, TRPO, hub, load_checkpoint
 from sb3_policysearch.common.checkpoint import atomic_write
 from sb3_policysearch.common.safe_state import STATE_ENTRY
 
@@ -86,6 +87,7 @@ signal.signal(signal.SIGINT, signal.default_int_handler)
 # interpreter's shutdown (CPython, not the checkpoint writer): make that import fail at once
 sys.modules.setdefault("gym", None)
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
 from sb3_policysearch import CEM
 model = CEM("LinearPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), seed=0)
 model.learn(400)
@@ -184,10 +186,6 @@ def test_an_interrupt_right_after_the_temporary_file_is_created_leaves_nothing(t
 
 
 def test_an_interrupted_vec_normalize_save_keeps_the_previous_statistics(tmp_path, monkeypatch):
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from sb3_policysearch import hub
-
     venv = make_vec_env("Pendulum-v1", n_envs=1, seed=0)
     stats = VecNormalize(venv)
     path = hub.save_vec_normalize(stats, tmp_path / "vec_normalize.json")
